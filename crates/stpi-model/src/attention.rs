@@ -1,0 +1,52 @@
+//! Scaled dot-product attention with grouped key/value heads and an explicit boolean mask.
+//!
+//! Burn's `attention` op fills masked scores with −∞, so a query row with no visible key (a
+//! padding token) becomes NaN and poisons every gradient through `0 · NaN`. Here masked scores
+//! get the most negative finite f32 instead, as openpi and HF do: such a row degrades to a
+//! uniform average that the losses then ignore.
+
+use burn::tensor::{Bool, Device, Int, Tensor, activation::softmax};
+
+/// Fill value for hidden scores: finite, so an all-hidden row stays finite.
+const MASKED_SCORE: f32 = -2.381_976_3e38;
+
+/// Attention of `q` over `k`/`v` where several query heads share one key/value head.
+///
+/// q: [batch, heads, q_len, head_dim]; k, v: [batch, kv_heads, k_len, head_dim];
+/// visible: [batch, q_len, k_len], `true` where the query may attend the key.
+/// Returns [batch, heads, q_len, head_dim].
+pub fn grouped_attention(
+    q: Tensor<4>,
+    k: Tensor<4>,
+    v: Tensor<4>,
+    visible: Tensor<3, Bool>,
+) -> Tensor<4> {
+    let [batch, heads, q_len, head_dim] = q.dims();
+    let kv_heads = k.dims()[1];
+    let k_len = k.dims()[2];
+    let groups = heads / kv_heads;
+    let scale = (head_dim as f64).powf(-0.5);
+    // Query heads h·groups … h·groups + groups − 1 share kv head h (HF `repeat_kv` order), so the
+    // groups fold into the query axis and one matmul serves them without copying keys.
+    let q = q.reshape([batch, kv_heads, groups * q_len, head_dim]);
+    let scores = q.matmul(k.swap_dims(2, 3)) * scale; // [b, kv, groups·q, k]
+    let scores = scores.reshape([batch, kv_heads, groups, q_len, k_len]);
+    let hidden = visible
+        .bool_not()
+        .reshape([batch, 1, 1, q_len, k_len])
+        .expand([batch, kv_heads, groups, q_len, k_len]);
+    let probs = softmax(scores.mask_fill(hidden, MASKED_SCORE), 4);
+    let probs = probs.reshape([batch, kv_heads, groups * q_len, k_len]);
+    probs
+        .matmul(v) // [b, kv, groups·q, d]
+        .reshape([batch, heads, q_len, head_dim])
+}
+
+/// Plain causal visibility: query i sees keys 0..=i. Returns [batch, seq, seq].
+pub fn causal_visibility(batch: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+    let rows = Tensor::<1, Int>::arange(0..seq as i64, device).reshape([seq, 1]);
+    let cols = Tensor::<1, Int>::arange(0..seq as i64, device).reshape([1, seq]);
+    cols.lower_equal(rows)
+        .unsqueeze::<3>()
+        .expand([batch, seq, seq])
+}

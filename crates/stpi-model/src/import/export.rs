@@ -1,0 +1,91 @@
+//! Writing a module's parameters as f32 safetensors under their module paths (SPEC §7
+//! `model.safetensors`), the format [`super::Layout::Native`] reads back.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::Tensor;
+use safetensors::{Dtype, View};
+
+use crate::error::ModelError;
+
+/// Every float parameter of `module` by `prefix` + path, as little-endian f32 bytes with its
+/// shape.
+pub fn collect_parameters<M: Module>(module: &M, prefix: &str) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
+    let mut collector = Collector {
+        prefix: prefix.to_string(),
+        path: Vec::new(),
+        tensors: BTreeMap::new(),
+    };
+    module.visit(&mut collector);
+    collector.tensors
+}
+
+/// Writes `module` to `path` with every key under `prefix` (the caller owns atomicity: write to
+/// a temporary name, then rename).
+pub fn save_safetensors<M: Module>(
+    module: &M,
+    path: &Path,
+    prefix: &str,
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> Result<(), ModelError> {
+    let tensors = collect_parameters(module, prefix);
+    let views: Vec<(String, Bytes)> = tensors
+        .into_iter()
+        .map(|(name, (shape, data))| (name, Bytes { shape, data }))
+        .collect();
+    safetensors::serialize_to_file(views, metadata, path).map_err(|e| ModelError::io(path, e))
+}
+
+struct Collector {
+    prefix: String,
+    path: Vec<String>,
+    tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
+}
+
+impl ModuleVisitor for Collector {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let tensor = param.val();
+        let shape = tensor.dims().to_vec();
+        let values = tensor
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("converted to f32 above");
+        let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.tensors
+            .insert(format!("{}{}", self.prefix, self.path.join(".")), (shape, data));
+    }
+}
+
+struct Bytes {
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+impl View for Bytes {
+    fn dtype(&self) -> Dtype {
+        Dtype::F32
+    }
+
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Borrowed(&self.data)
+    }
+
+    fn data_len(&self) -> usize {
+        self.data.len()
+    }
+}

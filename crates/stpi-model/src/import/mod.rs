@@ -1,0 +1,17 @@
+//! Import of published safetensors checkpoints into our modules.
+//!
+//! Three steps, one file each: [`checkpoint`] opens single-file or sharded safetensors and widens
+//! any float dtype to f32; [`layout`] says, for each published key, which of our module paths it
+//! fills (or why it is ignored); [`loader`] walks a module and fills every parameter, checking
+//! shapes and reporting what is missing or left over; [`export`] writes a module back out under
+//! its own paths.
+
+pub mod checkpoint;
+pub mod export;
+pub mod layout;
+pub mod loader;
+
+pub use checkpoint::Checkpoint;
+pub use export::save_safetensors;
+pub use layout::Layout;
+pub use loader::{ImportReport, import_into};

@@ -1,0 +1,93 @@
+//! PaliGemma (HF `PaliGemmaForConditionalGeneration`): SigLIP patch tokens, projected to the
+//! LM width, placed before the text tokens of a Gemma decoder. ST-π's prefix is built the same
+//! way, so the fields carry ST-π's group names (`vision`, `vision_proj`, `llm`; SPEC §3.1).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::{Bool, Device, Int, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::error::ModelError;
+use crate::gemma::{Gemma, GemmaConfig};
+use crate::hf_config;
+use crate::siglip::{Siglip, SiglipConfig};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PaliGemmaConfig {
+    pub vision: SiglipConfig,
+    pub llm: GemmaConfig,
+    /// Token id that marks an image slot in PaliGemma prompts.
+    pub image_token_id: usize,
+}
+
+impl PaliGemmaConfig {
+    /// `google/paligemma-3b-pt-224`.
+    pub fn paligemma_3b_224() -> Self {
+        Self {
+            vision: SiglipConfig::so400m_14_224(),
+            llm: GemmaConfig::gemma_2b(),
+            image_token_id: 257_152,
+        }
+    }
+
+    /// Reads an HF PaliGemma `config.json` (`vision_config`, `text_config`, `image_token_index`).
+    pub fn from_hf(json: &serde_json::Value, source: &str) -> Result<Self, ModelError> {
+        let vision = SiglipConfig::from_hf(hf_config::object(json, "vision_config", source)?, source)?;
+        let llm = GemmaConfig::from_hf(hf_config::object(json, "text_config", source)?, source)?;
+        let image_token_id = match hf_config::optional_usize(json, "image_token_id", source)? {
+            Some(id) => id,
+            None => hf_config::usize_field(json, "image_token_index", source)?,
+        };
+        Ok(Self {
+            vision,
+            llm,
+            image_token_id,
+        })
+    }
+
+    pub fn init(&self, device: &Device) -> PaliGemma {
+        PaliGemma {
+            vision: self.vision.init(device),
+            vision_proj: LinearConfig::new(self.vision.width, self.llm.width).init(device),
+            llm: self.llm.init(device),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PaliGemma {
+    pub vision: Siglip,
+    /// The multimodal projector (HF `multi_modal_projector.linear`).
+    pub vision_proj: Linear,
+    pub llm: Gemma,
+}
+
+impl PaliGemma {
+    /// Image tokens in the LM's embedding space.
+    ///
+    /// HF divides the projector output by √width and the decoder multiplies every input
+    /// embedding by √width, so the net image embedding is the projector output itself.
+    ///
+    /// pixel_values: [batch, 3, height, width] → [batch, patches, llm width]
+    pub fn embed_images(&self, pixel_values: Tensor<4>) -> Tensor<3> {
+        self.vision_proj.forward(self.vision.forward(pixel_values))
+    }
+
+    /// Logits for `[image tokens][text tokens]` under an explicit mask and positions.
+    ///
+    /// pixel_values: [batch, 3, h, w]; text_ids: [batch, text_len];
+    /// visible, positions: over the joint sequence of patches + text_len tokens.
+    /// Returns [batch, patches + text_len, vocab].
+    pub fn forward(
+        &self,
+        pixel_values: Tensor<4>,
+        text_ids: Tensor<2, Int>,
+        visible: Tensor<3, Bool>,
+        positions: Tensor<2, Int>,
+    ) -> Tensor<3> {
+        let x = Tensor::cat(vec![self.embed_images(pixel_values), self.llm.embed(text_ids)], 1);
+        let hidden = self.llm.forward_embeddings(x, visible, positions, None);
+        self.llm.logits(hidden)
+    }
+}

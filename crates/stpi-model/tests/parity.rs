@@ -1,0 +1,165 @@
+//! Numerical parity with HF transformers.
+//!
+//! Every `.safetensors` file in `tests/fixtures/parity/` (and in `$STPI_PARITY_DIR`, if set)
+//! holds a small random-weight HF model (`param.<HF key>`), its inputs (`input.*`) and the
+//! outputs HF computed (`output.*`), with the model class in metadata `kind` and its
+//! `config.to_dict()` in `config` (see `scripts/make_parity_fixtures.py`). The model is built
+//! from that config, loaded through the same import path real checkpoints use (no missing or
+//! unexpected key allowed), run, and compared: max |ours − HF| ≤ 1e-4 in f32.
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use stpi_model::attention::causal_visibility;
+use stpi_model::dinov2::Dinov2Config;
+use stpi_model::gemma::GemmaConfig;
+use stpi_model::import::{Checkpoint, Layout, import_into};
+use stpi_model::paligemma::PaliGemmaConfig;
+use stpi_model::siglip::SiglipConfig;
+
+const TOLERANCE: f32 = 1e-4;
+
+fn fixture_files() -> Vec<PathBuf> {
+    let mut dirs = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/parity")];
+    if let Some(extra) = std::env::var_os("STPI_PARITY_DIR") {
+        dirs.push(PathBuf::from(extra));
+    }
+    let mut files = Vec::new();
+    for dir in dirs {
+        let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        for entry in entries {
+            let path = entry.expect("readable directory entry").path();
+            if path.extension().is_some_and(|e| e == "safetensors") {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+fn float_input<const D: usize>(file: &Checkpoint, key: &str, device: &Device) -> Tensor<D> {
+    let (values, shape) = file.read_f32(key).unwrap_or_else(|e| panic!("{e}"));
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
+
+fn int_input<const D: usize>(file: &Checkpoint, key: &str, device: &Device) -> Tensor<D, Int> {
+    let (values, shape) = file.read_i64(key).unwrap_or_else(|e| panic!("{e}"));
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
+
+/// The fixture's `input.position_ids`, or HF's default 0..seq for every row.
+fn positions_or_arange(file: &Checkpoint, batch: usize, seq: usize, device: &Device) -> Tensor<2, Int> {
+    if file.get("input.position_ids").is_some() {
+        return int_input(file, "input.position_ids", device);
+    }
+    Tensor::<1, Int>::arange(0..seq as i64, device)
+        .unsqueeze::<2>()
+        .expand([batch, seq])
+}
+
+fn max_abs_diff<const D: usize>(ours: Tensor<D>, reference: Tensor<D>) -> f32 {
+    assert_eq!(ours.dims(), reference.dims(), "output shapes differ");
+    (ours - reference).abs().max().into_scalar()
+}
+
+/// Loads `param.*` of the fixture into `module` through `layout`, insisting on a complete import.
+fn load<M: burn::module::Module>(module: M, path: &Path, layout: Layout, scope: &str) -> M {
+    let params = Checkpoint::open(path).expect("fixture opens").subtree("param.");
+    let (module, report) = import_into(module, &params, layout, scope).unwrap_or_else(|e| panic!("{e}"));
+    if let Err(e) = report.strict() {
+        panic!("{}: {e}", path.display());
+    }
+    module
+}
+
+/// PaliGemma's prefix-LM mask: image and prompt tokens (token type 0) see each other both
+/// ways; suffix tokens (type 1) see the prefix and earlier suffix tokens.
+fn prefix_lm_visibility(token_types: &[i64], batch_rows: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+    let mut visible = Vec::with_capacity(batch_rows * seq * seq);
+    for b in 0..batch_rows {
+        let types = &token_types[b * seq..(b + 1) * seq];
+        for q in 0..seq {
+            for k in 0..seq {
+                visible.push(k <= q || (types[q] == 0 && types[k] == 0));
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(visible, [batch_rows, seq, seq]), device)
+}
+
+fn run_case(path: &Path, device: &Device) -> (String, f32) {
+    let file = Checkpoint::open(path).unwrap_or_else(|e| panic!("{e}"));
+    let meta = file.metadata();
+    let kind = meta.get("kind").unwrap_or_else(|| panic!("{}: no `kind` metadata", path.display()));
+    let config: serde_json::Value = serde_json::from_str(&meta["config"]).expect("config metadata is JSON");
+    let source = path.display().to_string();
+    let label = format!("{} ({kind})", path.file_stem().unwrap_or_default().to_string_lossy());
+    let err = match kind.as_str() {
+        "gemma" => {
+            let cfg = GemmaConfig::from_hf(&config, &source).expect("gemma config");
+            let model = load(cfg.init(device), path, Layout::Gemma, "llm.");
+            let ids = int_input::<2>(&file, "input.input_ids", device);
+            let [batch, seq] = ids.dims();
+            let positions = positions_or_arange(&file, batch, seq, device);
+            let logits = model.forward_lm(ids, causal_visibility(batch, seq, device), positions);
+            max_abs_diff(logits, float_input(&file, "output.logits", device))
+        }
+        "siglip" => {
+            let cfg = SiglipConfig::from_hf(&config, &source).expect("siglip config");
+            let model = load(cfg.init(device), path, Layout::Siglip, "vision.");
+            let out = model.forward(float_input(&file, "input.pixel_values", device));
+            max_abs_diff(out, float_input(&file, "output.last_hidden_state", device))
+        }
+        "dinov2" => {
+            let cfg = Dinov2Config::from_hf(&config, &source).expect("dinov2 config");
+            let model = load(cfg.init(device), path, Layout::Dinov2, "geometry.encoder.");
+            let out = model.forward(float_input(&file, "input.pixel_values", device));
+            max_abs_diff(out, float_input(&file, "output.last_hidden_state", device))
+        }
+        "paligemma" => {
+            let cfg = PaliGemmaConfig::from_hf(&config, &source).expect("paligemma config");
+            let model = load(cfg.init(device), path, Layout::PaliGemma, "");
+            let pixels = float_input::<4>(&file, "input.pixel_values", device);
+            let (ids, shape) = file.read_i64("input.input_ids").expect("input_ids");
+            let (batch, seq) = (shape[0], shape[1]);
+            let patches = (cfg.vision.image_size / cfg.vision.patch_size).pow(2);
+            let mut text = Vec::new();
+            for row in ids.chunks(seq) {
+                assert!(
+                    row[..patches].iter().all(|&t| t as usize == cfg.image_token_id),
+                    "PaliGemma prompts start with one image token per patch"
+                );
+                text.extend_from_slice(&row[patches..]);
+            }
+            let text = Tensor::<2, Int>::from_data(TensorData::new(text, [batch, seq - patches]), device);
+            let token_types = match file.read_i64("input.token_type_ids") {
+                Ok((types, _)) => types,
+                Err(_) => vec![0; batch * seq],
+            };
+            let visible = prefix_lm_visibility(&token_types, batch, seq, device);
+            let positions = positions_or_arange(&file, batch, seq, device);
+            let logits = model.forward(pixels, text, visible, positions);
+            max_abs_diff(logits, float_input(&file, "output.logits", device))
+        }
+        other => panic!("{}: unknown fixture kind `{other}`", path.display()),
+    };
+    (label, err)
+}
+
+#[test]
+fn every_fixture_matches_hf_transformers() {
+    let device = Device::default();
+    let files = fixture_files();
+    assert!(!files.is_empty(), "no parity fixtures found");
+    let mut failures = Vec::new();
+    for path in &files {
+        let (label, err) = run_case(path, &device);
+        let verdict = if err <= TOLERANCE { "ok" } else { "FAIL" };
+        println!("parity {label:<40} max |Δ| = {err:.3e}  {verdict}");
+        if err > TOLERANCE {
+            failures.push(label);
+        }
+    }
+    assert!(failures.is_empty(), "parity above {TOLERANCE}: {failures:?}");
+}

@@ -1,0 +1,126 @@
+//! `stpi-convert`: import published checkpoints (PaliGemma, π0.5, DINOv2, VGGT) into ST-π's
+//! modules.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use stpi_model::import::{Checkpoint, Layout, layout::Route};
+use stpi_train::convert::import;
+use stpi_train::device::DeviceChoice;
+
+/// Import published safetensors checkpoints into ST-π's modules.
+///
+/// A checkpoint is a `.safetensors` file, a sharded `model.safetensors.index.json`, or a
+/// directory holding either (with its `config.json`). bf16/f16 weights are widened to f32.
+/// Every key of the checkpoint is accounted for: loaded, deliberately ignored (with the
+/// reason), or reported as unexpected; parameters the checkpoint lacks are reported as missing.
+///
+/// Examples:
+///
+///   stpi-convert inspect tests/fixtures/checkpoints/vggt
+///
+///   stpi-convert import --layout pi05 tests/fixtures/checkpoints/pi05 \
+///       --model-config tests/fixtures/checkpoints/pi05/stpi_model.json --forward
+///
+///   stpi-convert import --layout paligemma /data/paligemma-3b-pt-224 --output weights/paligemma.safetensors
+#[derive(Parser)]
+#[command(version, about, long_about, verbatim_doc_comment)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Load a checkpoint into the model of its layout and report every key.
+    Import {
+        /// Published layout: paligemma, pi05, dinov2, vggt, gemma or siglip.
+        #[arg(long)]
+        layout: Layout,
+        /// The checkpoint file, index or directory.
+        checkpoint: PathBuf,
+        /// Model sizes in stpi's own JSON schema, for checkpoints whose config.json does not
+        /// describe them (tiny test checkpoints); default: the checkpoint's config.json.
+        #[arg(long)]
+        model_config: Option<PathBuf>,
+        /// Write the imported parameters as f32 safetensors under ST-π's module paths.
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// Accept missing or unexpected keys instead of failing.
+        #[arg(long)]
+        allow_partial: bool,
+        /// Run one forward pass on random inputs and print output shapes and time.
+        #[arg(long)]
+        forward: bool,
+        /// Device: flex (CPU), cuda:N or wgpu.
+        #[arg(long, default_value = "flex")]
+        device: DeviceChoice,
+    },
+    /// List a checkpoint's tensors with dtype and shape, and where each layout would put them.
+    Inspect {
+        checkpoint: PathBuf,
+        /// Show routing for this layout only.
+        #[arg(long)]
+        layout: Option<Layout>,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => {
+            eprintln!("error: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Import {
+            layout,
+            checkpoint,
+            model_config,
+            output,
+            allow_partial,
+            forward,
+            device,
+        } => {
+            let device = device.device()?;
+            let (model, report) =
+                import(layout, &checkpoint, model_config.as_deref(), &device).map_err(|e| e.to_string())?;
+            print!("{}: {report}", checkpoint.display());
+            println!("{} parameters", model.num_params());
+            if !allow_partial {
+                report.strict().map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+            }
+            if let Some(output) = output {
+                model.save(layout, &output).map_err(|e| e.to_string())?;
+                println!("wrote {}", output.display());
+            }
+            if forward {
+                let (outputs, ms) = model.smoke_forward(&device);
+                println!("forward: {outputs} in {ms:.1} ms");
+            }
+            Ok(())
+        }
+        Command::Inspect { checkpoint, layout } => {
+            let file = Checkpoint::open(&checkpoint).map_err(|e| e.to_string())?;
+            for key in file.keys() {
+                let stored = file.get(key).expect("key listed by the checkpoint");
+                let route = match layout.map(|l| l.route(key)) {
+                    None => String::new(),
+                    Some(Route::Import(targets)) => {
+                        let paths: Vec<_> = targets.iter().map(|t| t.path.as_str()).collect();
+                        format!("  → {}", paths.join(", "))
+                    }
+                    Some(Route::Ignore(why)) => format!("  (ignored: {why})"),
+                    Some(Route::Unknown) => "  (unexpected)".to_string(),
+                };
+                println!("{key}  {:?} {:?}{route}", stored.dtype, stored.shape);
+            }
+            Ok(())
+        }
+    }
+}

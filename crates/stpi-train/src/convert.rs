@@ -1,0 +1,293 @@
+//! `stpi-convert`: import a published checkpoint into our modules, report every key, optionally
+//! write it back under our module paths and run a forward pass as a smoke check.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
+use stpi_model::ModelError;
+use stpi_model::attention::causal_visibility;
+use stpi_model::dinov2::{Dinov2, Dinov2Config};
+use stpi_model::gemma::{Gemma, GemmaConfig};
+use stpi_model::import::{Checkpoint, ImportReport, Layout, import_into, save_safetensors};
+use stpi_model::mixture::{ExpertTokens, joint_forward};
+use stpi_model::paligemma::{PaliGemma, PaliGemmaConfig};
+use stpi_model::pi05::{Pi05, Pi05Config};
+use stpi_model::siglip::{Siglip, SiglipConfig};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConvertError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("{}: {message}", path.display())]
+    Config { path: PathBuf, message: String },
+}
+
+fn config_error(path: &Path, message: impl Into<String>) -> ConvertError {
+    ConvertError::Config {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+/// A model built for one layout and filled from its checkpoint.
+pub enum Imported {
+    PaliGemma(PaliGemma),
+    Pi05(Pi05),
+    Dinov2(Dinov2),
+    Gemma(Gemma),
+    Siglip(Siglip),
+}
+
+/// Where each layout's module sits among ST-π's parameter groups (SPEC §3.1).
+fn scope(layout: Layout) -> &'static str {
+    match layout {
+        Layout::Dinov2 | Layout::Vggt => "geometry.encoder.",
+        Layout::Gemma => "llm.",
+        Layout::Siglip => "vision.",
+        Layout::PaliGemma | Layout::Pi05 | Layout::Native => "",
+    }
+}
+
+/// The checkpoint's `config.json`: beside the file, or inside the directory.
+fn find_config_json(checkpoint: &Path) -> PathBuf {
+    if checkpoint.is_dir() {
+        checkpoint.join("config.json")
+    } else {
+        checkpoint.with_file_name("config.json")
+    }
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value, ConvertError> {
+    let text = std::fs::read_to_string(path).map_err(|e| config_error(path, e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| config_error(path, format!("invalid JSON: {e}")))
+}
+
+/// Reads our own serde config (`--model-config`), rejecting unknown fields.
+fn read_model_config<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConvertError> {
+    serde_json::from_value(read_json(path)?).map_err(|e| config_error(path, e.to_string()))
+}
+
+/// Sizes of a LeRobot π0.5 `config.json`: named variants, padded action width, image size.
+fn pi05_from_lerobot(json: &serde_json::Value, path: &Path) -> Result<Pi05Config, ConvertError> {
+    let text = |field: &str| {
+        json.get(field)
+            .and_then(|v| v.as_str())
+            .ok_or_else(|| config_error(path, format!("field `{field}`: missing; expected a variant name")))
+    };
+    let mut config = Pi05Config::pi05_base();
+    if text("paligemma_variant")? != "gemma_2b" {
+        return Err(config_error(path, "field `paligemma_variant`: only `gemma_2b` is published"));
+    }
+    if text("action_expert_variant")? != "gemma_300m" {
+        return Err(config_error(path, "field `action_expert_variant`: only `gemma_300m` is published"));
+    }
+    if let Some(dim) = json.get("max_action_dim").and_then(|v| v.as_u64()) {
+        config.action_dim = dim as usize;
+    }
+    if let Some(size) = json
+        .get("image_resolution")
+        .and_then(|v| v.get(0))
+        .and_then(|v| v.as_u64())
+    {
+        config.paligemma.vision.image_size = size as usize;
+    }
+    Ok(config)
+}
+
+/// Builds the layout's model from `model_config` (our JSON schema) or else from the checkpoint's
+/// published `config.json`, then imports the weights.
+pub fn import(
+    layout: Layout,
+    checkpoint_path: &Path,
+    model_config: Option<&Path>,
+    device: &Device,
+) -> Result<(Imported, ImportReport), ConvertError> {
+    let checkpoint = Checkpoint::open(checkpoint_path)?;
+    let published = || {
+        let path = find_config_json(checkpoint_path);
+        read_json(&path).map(|json| (json, path))
+    };
+    let scope = scope(layout);
+    Ok(match layout {
+        Layout::PaliGemma => {
+            let config: PaliGemmaConfig = match model_config {
+                Some(path) => read_model_config(path)?,
+                None => {
+                    let (json, path) = published()?;
+                    PaliGemmaConfig::from_hf(&json, &path.display().to_string())?
+                }
+            };
+            let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
+            (Imported::PaliGemma(model), report)
+        }
+        Layout::Pi05 => {
+            let config: Pi05Config = match model_config {
+                Some(path) => read_model_config(path)?,
+                None => {
+                    let (json, path) = published()?;
+                    pi05_from_lerobot(&json, &path)?
+                }
+            };
+            config.validate()?;
+            let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
+            (Imported::Pi05(model), report)
+        }
+        Layout::Dinov2 | Layout::Vggt => {
+            let config: Dinov2Config = match (model_config, layout) {
+                (Some(path), _) => read_model_config(path)?,
+                (None, Layout::Dinov2) => {
+                    let (json, path) = published()?;
+                    Dinov2Config::from_hf(&json, &path.display().to_string())?
+                }
+                // VGGT's config names only the input size; its encoder is DINOv2-L/14 + 4 registers.
+                (None, _) => {
+                    let (json, path) = published()?;
+                    let size = json.get("img_size").and_then(|v| v.as_u64()).ok_or_else(|| {
+                        config_error(&path, "field `img_size`: missing; expected an integer")
+                    })?;
+                    Dinov2Config {
+                        image_size: size as usize,
+                        ..Dinov2Config::vitl14_reg4_224()
+                    }
+                }
+            };
+            let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
+            (Imported::Dinov2(model), report)
+        }
+        Layout::Gemma => {
+            let config: GemmaConfig = match model_config {
+                Some(path) => read_model_config(path)?,
+                None => {
+                    let (json, path) = published()?;
+                    GemmaConfig::from_hf(&json, &path.display().to_string())?
+                }
+            };
+            let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
+            (Imported::Gemma(model), report)
+        }
+        Layout::Siglip => {
+            let config: SiglipConfig = match model_config {
+                Some(path) => read_model_config(path)?,
+                None => {
+                    let (json, path) = published()?;
+                    SiglipConfig::from_hf(&json, &path.display().to_string())?
+                }
+            };
+            let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
+            (Imported::Siglip(model), report)
+        }
+        Layout::Native => {
+            return Err(config_error(
+                checkpoint_path,
+                "`native` checkpoints are already in our layout; nothing to convert",
+            ));
+        }
+    })
+}
+
+impl Imported {
+    pub fn num_params(&self) -> usize {
+        match self {
+            Imported::PaliGemma(m) => m.num_params(),
+            Imported::Pi05(m) => m.num_params(),
+            Imported::Dinov2(m) => m.num_params(),
+            Imported::Gemma(m) => m.num_params(),
+            Imported::Siglip(m) => m.num_params(),
+        }
+    }
+
+    /// Writes the parameters under their ST-π paths (`scope` + module path).
+    pub fn save(&self, layout: Layout, path: &Path) -> Result<(), ModelError> {
+        let metadata = Some(
+            [
+                ("format".to_string(), "stpi".to_string()),
+                ("imported_from".to_string(), layout.name().to_string()),
+                ("prefix".to_string(), scope(layout).to_string()),
+            ]
+            .into(),
+        );
+        match self {
+            Imported::PaliGemma(m) => save_safetensors(m, path, scope(layout), metadata),
+            Imported::Pi05(m) => save_safetensors(m, path, scope(layout), metadata),
+            Imported::Dinov2(m) => save_safetensors(m, path, scope(layout), metadata),
+            Imported::Gemma(m) => save_safetensors(m, path, scope(layout), metadata),
+            Imported::Siglip(m) => save_safetensors(m, path, scope(layout), metadata),
+        }
+    }
+
+    /// One forward pass on synthetic inputs: (description of outputs, milliseconds).
+    pub fn smoke_forward(&self, device: &Device) -> (String, f64) {
+        let start = Instant::now();
+        let batch = 1;
+        let pixels = |size: usize| Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(-1.0, 1.0), device);
+        let described = match self {
+            Imported::Siglip(m) => format!("last_hidden_state {:?}", m.forward(pixels(m.config.image_size)).dims()),
+            Imported::Dinov2(m) => format!("last_hidden_state {:?}", m.forward(pixels(224)).dims()),
+            Imported::Gemma(m) => {
+                let ids = Tensor::<2, Int>::zeros([batch, 8], device);
+                let positions = Tensor::<1, Int>::arange(0..8, device).unsqueeze::<2>();
+                let logits = m.forward_lm(ids, causal_visibility(batch, 8, device), positions);
+                format!("logits {:?}", logits.dims())
+            }
+            Imported::PaliGemma(m) => {
+                let image = m.embed_images(pixels(m.vision.config.image_size));
+                let text = m.llm.embed(Tensor::<2, Int>::zeros([batch, 4], device));
+                let x = Tensor::cat(vec![image, text], 1);
+                let seq = x.dims()[1];
+                let positions = Tensor::<1, Int>::arange(0..seq as i64, device).unsqueeze::<2>();
+                let hidden = m.llm.forward_embeddings(x, causal_visibility(batch, seq, device), positions, None);
+                format!("logits {:?}", m.llm.logits(hidden).dims())
+            }
+            Imported::Pi05(m) => {
+                let horizon = 4;
+                let image = m.vision_proj.forward(m.vision.forward(pixels(m.vision.config.image_size)));
+                let prefix_len = image.dims()[1];
+                let action_dim = m.action_io.action_in_proj.weight.dims()[0];
+                let noisy = Tensor::<3>::random([batch, horizon, action_dim], Distribution::Normal(0.0, 1.0), device);
+                let suffix = m.action_io.action_in_proj.forward(noisy);
+                let cond = m.action_io.time_conditioning(&[0.5], device);
+                let seq = prefix_len + horizon;
+                let positions = |from: usize, len: usize| {
+                    Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device).unsqueeze::<2>()
+                };
+                let visible = prefix_lm_visibility(batch, prefix_len, seq, device);
+                let out = joint_forward(
+                    vec![
+                        ExpertTokens {
+                            decoder: &m.llm,
+                            x: image,
+                            positions: positions(0, prefix_len),
+                            cond: None,
+                        },
+                        ExpertTokens {
+                            decoder: &m.expert,
+                            x: suffix,
+                            positions: positions(prefix_len, horizon),
+                            cond: Some(cond),
+                        },
+                    ],
+                    visible,
+                    None,
+                );
+                let velocity = m.action_io.action_out_proj.forward(out.hidden[1].clone());
+                format!(
+                    "prefix hidden {:?}, action velocity {:?}, cached layers {}",
+                    out.hidden[0].dims(),
+                    velocity.dims(),
+                    out.cache.layers.len()
+                )
+            }
+        };
+        (described, start.elapsed().as_secs_f64() * 1e3)
+    }
+}
+
+/// π0.5's attention pattern: prefix tokens see the whole prefix, suffix tokens see everything.
+/// Returns [batch, seq, seq].
+fn prefix_lm_visibility(batch: usize, prefix_len: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+    let row = |q: usize| (0..seq).map(move |k| q >= prefix_len || k < prefix_len);
+    let visible: Vec<bool> = (0..batch).flat_map(|_| (0..seq).flat_map(row)).collect();
+    Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), device)
+}

@@ -1,0 +1,60 @@
+//! The `--device` flag: the one place a backend is named (STYLE: the device is chosen at the
+//! binary's edge).
+
+use std::str::FromStr;
+
+use burn::tensor::Device;
+
+/// A device as the user names it: `flex` (CPU, default), `cuda:N`, `wgpu`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DeviceChoice {
+    Flex,
+    Cuda(usize),
+    Wgpu,
+}
+
+impl FromStr for DeviceChoice {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "flex" | "cpu" => Ok(Self::Flex),
+            "wgpu" => Ok(Self::Wgpu),
+            "cuda" => Ok(Self::Cuda(0)),
+            _ => match s.strip_prefix("cuda:").map(str::parse) {
+                Some(Ok(index)) => Ok(Self::Cuda(index)),
+                _ => Err(format!("unknown device `{s}`; expected flex, cuda:N or wgpu")),
+            },
+        }
+    }
+}
+
+impl DeviceChoice {
+    /// The Burn device, or an error naming the cargo feature this build lacks.
+    pub fn device(&self) -> Result<Device, String> {
+        match self {
+            Self::Flex => Ok(Device::flex()),
+            #[cfg(feature = "cuda")]
+            Self::Cuda(index) => Ok(Device::cuda(*index)),
+            #[cfg(not(feature = "cuda"))]
+            Self::Cuda(_) => Err("this binary was built without CUDA; rebuild with `--features cuda`".into()),
+            #[cfg(feature = "wgpu")]
+            Self::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[cfg(not(feature = "wgpu"))]
+            Self::Wgpu => Err("this binary was built without wgpu; rebuild with `--features wgpu`".into()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_the_documented_forms() {
+        assert_eq!("flex".parse(), Ok(DeviceChoice::Flex));
+        assert_eq!("cuda:3".parse(), Ok(DeviceChoice::Cuda(3)));
+        assert_eq!("wgpu".parse(), Ok(DeviceChoice::Wgpu));
+        assert!("cuda:x".parse::<DeviceChoice>().unwrap_err().contains("cuda:N"));
+    }
+}
