@@ -5,7 +5,7 @@
 //! get the most negative finite f32 instead, as openpi and HF do: such a row degrades to a
 //! uniform average that the losses then ignore.
 
-use burn::tensor::{Bool, Device, Int, Tensor, activation::softmax};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData, activation::softmax};
 
 /// Fill value for hidden scores: finite, so an all-hidden row stays finite.
 const MASKED_SCORE: f32 = -2.381_976_3e38;
@@ -49,4 +49,19 @@ pub fn causal_visibility(batch: usize, seq: usize, device: &Device) -> Tensor<3,
     cols.lower_equal(rows)
         .unsqueeze::<3>()
         .expand([batch, seq, seq])
+}
+
+/// Prefix-LM visibility (PaliGemma, π0.5): prefix tokens see every prefix token; any other token
+/// sees the prefix and the tokens up to itself.
+///
+/// is_prefix: [batch · seq] flags, row-major. Returns [batch, seq, seq].
+pub fn prefix_lm_visibility(is_prefix: &[bool], batch: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+    assert_eq!(is_prefix.len(), batch * seq, "one prefix flag per token");
+    let mut visible = Vec::with_capacity(batch * seq * seq);
+    for flags in is_prefix.chunks(seq) {
+        for q in 0..seq {
+            visible.extend((0..seq).map(|k| k <= q || (flags[q] && flags[k])));
+        }
+    }
+    Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), device)
 }

@@ -111,7 +111,8 @@ impl Dinov2Config {
                 .unwrap_or_else(default_layer_norm_eps),
             layerscale_value: optional_f64(json, "layerscale_value", source)?
                 .unwrap_or_else(default_layerscale_value),
-            channels: optional_usize(json, "num_channels", source)?.unwrap_or_else(default_channels),
+            channels: optional_usize(json, "num_channels", source)?
+                .unwrap_or_else(default_channels),
         };
         config.validate()?;
         Ok(config)
@@ -226,7 +227,8 @@ impl Dinov2Embeddings {
         };
         let cls = (self.cls_token.val() + cls_position).expand([batch, 1, width]);
         let registers = self.register_tokens.val();
-        let registers = registers.clone().expand([batch, registers.dims()[1], width]);
+        let [_, count, _] = registers.dims();
+        let registers = registers.expand([batch, count, width]);
         Tensor::cat(vec![cls, registers, patches + patch_positions], 1)
     }
 }
@@ -336,7 +338,11 @@ impl Dinov2 {
     /// → [batch, 1 + registers + patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
         let x = self.embeddings.forward(pixel_values);
-        let x = self.encoder.layer.iter().fold(x, |x, layer| layer.forward(x));
+        let x = self
+            .encoder
+            .layer
+            .iter()
+            .fold(x, |x, layer| layer.forward(x));
         self.layernorm.forward(x)
     }
 
@@ -359,7 +365,11 @@ mod tests {
     use serde_json::json;
 
     fn pixels(height: usize, width: usize, device: &Device) -> Tensor<4> {
-        Tensor::random([2, 3, height, width], Distribution::Normal(0.0, 1.0), device)
+        Tensor::random(
+            [2, 3, height, width],
+            Distribution::Normal(0.0, 1.0),
+            device,
+        )
     }
 
     /// A tiny model whose patch projection is zero, so that the embeddings' patch tokens are
@@ -385,7 +395,10 @@ mod tests {
         let x = pixels(56, 56, &device);
         assert_eq!(model.forward(x.clone()).dims(), [2, 1 + 4 + 16, 32]);
         assert_eq!(model.patch_tokens(x).dims(), [2, 16, 32]);
-        assert_eq!(model.patch_tokens(pixels(42, 70, &device)).dims(), [2, 15, 32]);
+        assert_eq!(
+            model.patch_tokens(pixels(42, 70, &device)).dims(),
+            [2, 15, 32]
+        );
     }
 
     #[test]
@@ -395,11 +408,20 @@ mod tests {
         let tokens = model.embeddings.forward(pixels(56, 56, &device));
         let stored = model.embeddings.position_embeddings.val();
         let patch_positions = tokens.clone().narrow(1, 5, 16).narrow(0, 1, 1);
-        assert_eq!(max_abs_diff(patch_positions, stored.clone().narrow(1, 1, 16)), 0.0);
+        assert_eq!(
+            max_abs_diff(patch_positions, stored.clone().narrow(1, 1, 16)),
+            0.0
+        );
         let cls = model.embeddings.cls_token.val() + stored.narrow(1, 0, 1);
-        assert_eq!(max_abs_diff(tokens.clone().narrow(1, 0, 1).narrow(0, 0, 1), cls), 0.0);
+        assert_eq!(
+            max_abs_diff(tokens.clone().narrow(1, 0, 1).narrow(0, 0, 1), cls),
+            0.0
+        );
         let registers = model.embeddings.register_tokens.val();
-        assert_eq!(max_abs_diff(tokens.narrow(1, 1, 4).narrow(0, 1, 1), registers), 0.0);
+        assert_eq!(
+            max_abs_diff(tokens.narrow(1, 1, 4).narrow(0, 1, 1), registers),
+            0.0
+        );
     }
 
     #[test]
@@ -408,8 +430,12 @@ mod tests {
         let model = blind_tiny(&device);
         let tokens = model.embeddings.forward(pixels(28, 42, &device));
         let table = model.embeddings.position_embeddings.val().narrow(1, 1, 16);
-        let expected = bicubic_antialiased(table.reshape([1, 4, 4, 32]), [2, 3]).reshape([1, 6, 32]);
-        assert_eq!(max_abs_diff(tokens.narrow(1, 5, 6).narrow(0, 0, 1), expected), 0.0);
+        let expected =
+            bicubic_antialiased(table.reshape([1, 4, 4, 32]), [2, 3]).reshape([1, 6, 32]);
+        assert_eq!(
+            max_abs_diff(tokens.narrow(1, 5, 6).narrow(0, 0, 1), expected),
+            0.0
+        );
     }
 
     #[test]
@@ -445,7 +471,9 @@ mod tests {
     fn from_hf_rejects_the_swiglu_variant() {
         let mut json = published_large_config();
         json["use_swiglu_ffn"] = json!(true);
-        let err = Dinov2Config::from_hf(&json, "config.json").unwrap_err().to_string();
+        let err = Dinov2Config::from_hf(&json, "config.json")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("use_swiglu_ffn"), "{err}");
     }
 }

@@ -68,7 +68,9 @@ pub fn bicubic_antialiased(pos: Tensor<4>, [out_h, out_w]: [usize; 2]) -> Tensor
     let x = rows.matmul(x).reshape([out_h, in_w, width]);
     let x = x.swap_dims(0, 1).reshape([in_w, out_h * width]);
     let x = cols.matmul(x).reshape([out_w, out_h, width]); // [out_w, out_h, width]
-    x.swap_dims(0, 1).reshape([1, out_h, out_w, width]).cast(dtype)
+    x.swap_dims(0, 1)
+        .reshape([1, out_h, out_w, width])
+        .cast(dtype)
 }
 
 #[cfg(test)]
@@ -85,7 +87,7 @@ mod tests {
     }
 
     fn assert_close(actual: Tensor<4>, expected: &[f32], tolerance: f32) {
-        let actual = actual.into_data().to_vec::<f32>().unwrap();
+        let actual = actual.into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(actual.len(), expected.len());
         for (i, (a, e)) in actual.iter().zip(expected).enumerate() {
             assert!((a - e).abs() <= tolerance, "element {i}: {a} vs torch {e}");
@@ -112,7 +114,11 @@ mod tests {
             0.5370985, 0.8685895, 0.642204, 0.8312169, 0.8506211, 0.7571095, 0.9557266, 0.7197368,
             0.8793495, 1.062581, 0.8727859, 0.9063952, 0.8597703, 0.5966894, 0.8532065, 0.4405035,
         ];
-        assert_close(bicubic_antialiased(grid(2, 2, 2, &device), [3, 4]), &expected, 2e-6);
+        assert_close(
+            bicubic_antialiased(grid(2, 2, 2, &device), [3, 4]),
+            &expected,
+            2e-6,
+        );
     }
 
     #[test]
@@ -122,14 +128,18 @@ mod tests {
             0.7941414, 0.7699659, 0.01347106, -0.3493015, -0.799081, -0.6418787, 0.1667928,
             -0.2329634, -0.7528716, -0.6737426, 0.1092815, 0.4800215,
         ];
-        assert_close(bicubic_antialiased(grid(5, 5, 2, &device), [2, 3]), &expected, 2e-6);
+        assert_close(
+            bicubic_antialiased(grid(5, 5, 2, &device), [2, 3]),
+            &expected,
+            2e-6,
+        );
     }
 
     #[test]
     fn same_size_is_the_identity() {
         let device = Device::default();
         let pos = grid(3, 4, 2, &device);
-        let expected = pos.clone().into_data().to_vec::<f32>().unwrap();
+        let expected = pos.clone().into_data().try_to_vec::<f32>().unwrap();
         assert_close(bicubic_antialiased(pos, [3, 4]), &expected, 0.0);
     }
 
@@ -138,7 +148,10 @@ mod tests {
         for (input, output) in [(37, 16), (16, 37), (5, 2), (2, 3), (1, 4)] {
             for row in weights(input, output).chunks_exact(input) {
                 let sum: f32 = row.iter().sum();
-                assert!((sum - 1.0).abs() < 1e-6, "{input} → {output}: row sums to {sum}");
+                assert!(
+                    (sum - 1.0).abs() < 1e-6,
+                    "{input} → {output}: row sums to {sum}"
+                );
             }
         }
     }

@@ -55,7 +55,7 @@ mod tests {
         // mean 2.5, biased variance 1.25
         let s = 1.25f32.sqrt();
         let expected = [-1.5 / s, 2.0 * -0.5 / s, 0.5 / s, 1.5 / s + 1.0];
-        let y = norm.forward(x).into_data().to_vec::<f32>().unwrap();
+        let y = norm.forward(x).into_data().try_to_vec::<f32>().unwrap();
         for (a, e) in y.iter().zip(expected) {
             assert!((a - e).abs() < 1e-5, "{y:?} vs {expected:?}");
         }

@@ -142,3 +142,151 @@ pub fn joint_forward(
         cache: KvCache { layers: cache },
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use burn::module::{Module, ModuleMapper, Param};
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    use super::*;
+    use crate::attention::prefix_lm_visibility;
+
+    /// Random weights everywhere, so that zero-initialised adaRMS layers do not hide the expert.
+    struct Randomise;
+
+    impl ModuleMapper for Randomise {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (id, tensor, mapper) = param.consume();
+            let noise = Tensor::random(tensor.shape(), Distribution::Normal(0.0, 0.2), &tensor.device());
+            Param::from_mapped_value(id, noise, mapper)
+        }
+    }
+
+    struct Setup {
+        vlm: Gemma,
+        expert: Gemma,
+        prefix: Tensor<3>,
+        suffix: Tensor<3>,
+        cond: Tensor<2>,
+    }
+
+    const BATCH: usize = 2;
+    const PREFIX: usize = 5;
+    const SUFFIX: usize = 3;
+
+    fn setup(device: &Device) -> Setup {
+        let vlm = GemmaConfig::tiny().init(device).map(&mut Randomise);
+        let expert = GemmaConfig::tiny_expert().init(device).map(&mut Randomise);
+        let normal = Distribution::Normal(0.0, 1.0);
+        Setup {
+            prefix: Tensor::random([BATCH, PREFIX, vlm.config.width], normal, device),
+            suffix: Tensor::random([BATCH, SUFFIX, expert.config.width], normal, device),
+            cond: Tensor::random([BATCH, expert.config.adarms_cond_width.unwrap()], normal, device),
+            vlm,
+            expert,
+        }
+    }
+
+    fn positions(from: usize, len: usize, device: &Device) -> Tensor<2, Int> {
+        Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device)
+            .unsqueeze::<2>()
+            .expand([BATCH, len])
+    }
+
+    fn joint(s: &Setup, suffix: Tensor<3>, device: &Device) -> JointOutput {
+        let is_prefix: Vec<bool> = (0..BATCH)
+            .flat_map(|_| (0..PREFIX + SUFFIX).map(|i| i < PREFIX))
+            .collect();
+        let visible = prefix_lm_visibility(&is_prefix, BATCH, PREFIX + SUFFIX, device);
+        joint_forward(
+            vec![
+                ExpertTokens {
+                    decoder: &s.vlm,
+                    x: s.prefix.clone(),
+                    positions: positions(0, PREFIX, device),
+                    cond: None,
+                },
+                ExpertTokens {
+                    decoder: &s.expert,
+                    x: suffix,
+                    positions: positions(PREFIX, SUFFIX, device),
+                    cond: Some(s.cond.clone()),
+                },
+            ],
+            visible,
+            None,
+        )
+    }
+
+    /// Suffix query q (joint index PREFIX + q) sees the cached prefix and suffix keys ≤ q,
+    /// exactly its row of the joint prefix-LM mask. Returns [batch, SUFFIX, PREFIX + SUFFIX].
+    fn suffix_after_cache(device: &Device) -> Tensor<3, Bool> {
+        let rows: Vec<bool> = (0..BATCH)
+            .flat_map(|_| (0..SUFFIX).flat_map(|q| (0..PREFIX + SUFFIX).map(move |k| k <= PREFIX + q)))
+            .collect();
+        Tensor::from_data(burn::tensor::TensorData::new(rows, [BATCH, SUFFIX, PREFIX + SUFFIX]), device)
+    }
+
+    fn max_abs_diff(a: Tensor<3>, b: Tensor<3>) -> f32 {
+        (a - b).abs().max().into_scalar()
+    }
+
+    #[test]
+    fn cached_prefix_then_suffix_equals_the_joint_forward() {
+        let device = Device::default();
+        let s = setup(&device);
+        let together = joint(&s, s.suffix.clone(), &device);
+
+        let prefix_only = joint_forward(
+            vec![ExpertTokens {
+                decoder: &s.vlm,
+                x: s.prefix.clone(),
+                positions: positions(0, PREFIX, &device),
+                cond: None,
+            }],
+            prefix_lm_visibility(&vec![true; BATCH * PREFIX], BATCH, PREFIX, &device),
+            None,
+        );
+        assert_eq!(prefix_only.cache.len(), PREFIX);
+        let suffix_only = joint_forward(
+            vec![ExpertTokens {
+                decoder: &s.expert,
+                x: s.suffix.clone(),
+                positions: positions(PREFIX, SUFFIX, &device),
+                cond: Some(s.cond.clone()),
+            }],
+            suffix_after_cache(&device),
+            Some(&prefix_only.cache),
+        );
+        let prefix_err = max_abs_diff(prefix_only.hidden[0].clone(), together.hidden[0].clone());
+        let suffix_err = max_abs_diff(suffix_only.hidden[0].clone(), together.hidden[1].clone());
+        assert!(prefix_err < 1e-5 && suffix_err < 1e-5, "prefix {prefix_err}, suffix {suffix_err}");
+    }
+
+    #[test]
+    fn the_prefix_never_sees_the_suffix() {
+        let device = Device::default();
+        let s = setup(&device);
+        let a = joint(&s, s.suffix.clone(), &device);
+        let b = joint(&s, s.suffix.clone() * 3.0 + 1.0, &device);
+        assert_eq!(a.hidden[0].to_data(), b.hidden[0].to_data(), "prefix must be bit-identical");
+        assert!(max_abs_diff(a.hidden[1].clone(), b.hidden[1].clone()) > 1e-3);
+    }
+
+    #[test]
+    fn an_untrained_adaptive_expert_is_the_identity_before_its_final_norm() {
+        // Zero-initialised adaRMS gates close every residual branch: each layer returns its
+        // input, and the final norm (scale 0, shift 0) is a plain RMS normalisation.
+        let device = Device::default();
+        let s = setup(&device);
+        let expert = GemmaConfig::tiny_expert().init(&device);
+        let out = expert.forward_embeddings(
+            s.suffix.clone(),
+            prefix_lm_visibility(&vec![true; BATCH * SUFFIX], BATCH, SUFFIX, &device),
+            positions(0, SUFFIX, &device),
+            Some(s.cond.clone()),
+        );
+        let rms = (s.suffix.clone().square().mean_dim(2) + 1e-6).sqrt();
+        assert!(max_abs_diff(out, s.suffix / rms) < 1e-5);
+    }
+}

@@ -4,9 +4,10 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::{Bool, Device, Int, Tensor};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::attention::prefix_lm_visibility;
 use crate::error::ModelError;
 use crate::gemma::{Gemma, GemmaConfig};
 use crate::hf_config;
@@ -89,5 +90,41 @@ impl PaliGemma {
         let x = Tensor::cat(vec![self.embed_images(pixel_values), self.llm.embed(text_ids)], 1);
         let hidden = self.llm.forward_embeddings(x, visible, positions, None);
         self.llm.logits(hidden)
+    }
+
+    /// HF's calling convention: `input_ids` start with one `image_token_id` per patch, and
+    /// `token_type_ids` mark the bidirectional prefix (0: image + prompt) and the causal suffix
+    /// (1). Ids and types are host values, [batch · seq] row-major; positions: [batch, seq].
+    pub fn forward_hf(
+        &self,
+        config: &PaliGemmaConfig,
+        pixel_values: Tensor<4>,
+        input_ids: &[i64],
+        token_type_ids: &[i64],
+        positions: Tensor<2, Int>,
+    ) -> Result<Tensor<3>, ModelError> {
+        let [batch, seq] = positions.dims();
+        let device = positions.device();
+        let patches = config.vision.grid().pow(2);
+        if input_ids.len() != batch * seq || token_type_ids.len() != batch * seq || seq < patches {
+            return Err(ModelError::Config {
+                field: "input_ids".into(),
+                message: format!("expected {batch}×{seq} ids and token types with ≥ {patches} image slots"),
+            });
+        }
+        let mut text = Vec::with_capacity(batch * (seq - patches));
+        for row in input_ids.chunks(seq) {
+            if row[..patches].iter().any(|&t| t != config.image_token_id as i64) {
+                return Err(ModelError::Config {
+                    field: "input_ids".into(),
+                    message: format!("PaliGemma prompts start with {patches} image tokens (id {})", config.image_token_id),
+                });
+            }
+            text.extend_from_slice(&row[patches..]);
+        }
+        let text = Tensor::<2, Int>::from_data(TensorData::new(text, [batch, seq - patches]), &device);
+        let is_prefix: Vec<bool> = token_type_ids.iter().map(|&t| t == 0).collect();
+        let visible = prefix_lm_visibility(&is_prefix, batch, seq, &device);
+        Ok(self.forward(pixel_values, text, visible, positions))
     }
 }

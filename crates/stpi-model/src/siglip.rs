@@ -89,7 +89,8 @@ impl SiglipConfig {
             image_size: optional_usize(json, "image_size", source)?.unwrap_or(224),
             layer_norm_eps: optional_f64(json, "layer_norm_eps", source)?
                 .unwrap_or_else(default_layer_norm_eps),
-            channels: optional_usize(json, "num_channels", source)?.unwrap_or_else(default_channels),
+            channels: optional_usize(json, "num_channels", source)?
+                .unwrap_or_else(default_channels),
         };
         config.validate()?;
         Ok(config)
@@ -321,8 +322,15 @@ mod tests {
         let config = SiglipConfig::tiny();
         let model = config.init(&device);
         let side = config.image_size;
-        let pixels = Tensor::<4>::random([2, 3, side, side], Distribution::Uniform(-1.0, 1.0), &device);
-        assert_eq!(model.forward(pixels).dims(), [2, config.grid().pow(2), config.width]);
+        let pixels = Tensor::<4>::random(
+            [2, 3, side, side],
+            Distribution::Uniform(-1.0, 1.0),
+            &device,
+        );
+        assert_eq!(
+            model.forward(pixels).dims(),
+            [2, config.grid().pow(2), config.width]
+        );
     }
 
     #[test]

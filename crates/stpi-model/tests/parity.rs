@@ -9,7 +9,7 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
 use stpi_model::gemma::GemmaConfig;
@@ -73,21 +73,6 @@ fn load<M: burn::module::Module>(module: M, path: &Path, layout: Layout, scope: 
     module
 }
 
-/// PaliGemma's prefix-LM mask: image and prompt tokens (token type 0) see each other both
-/// ways; suffix tokens (type 1) see the prefix and earlier suffix tokens.
-fn prefix_lm_visibility(token_types: &[i64], batch_rows: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
-    let mut visible = Vec::with_capacity(batch_rows * seq * seq);
-    for b in 0..batch_rows {
-        let types = &token_types[b * seq..(b + 1) * seq];
-        for q in 0..seq {
-            for k in 0..seq {
-                visible.push(k <= q || (types[q] == 0 && types[k] == 0));
-            }
-        }
-    }
-    Tensor::from_data(TensorData::new(visible, [batch_rows, seq, seq]), device)
-}
-
 fn run_case(path: &Path, device: &Device) -> (String, f32) {
     let file = Checkpoint::open(path).unwrap_or_else(|e| panic!("{e}"));
     let meta = file.metadata();
@@ -123,23 +108,11 @@ fn run_case(path: &Path, device: &Device) -> (String, f32) {
             let pixels = float_input::<4>(&file, "input.pixel_values", device);
             let (ids, shape) = file.read_i64("input.input_ids").expect("input_ids");
             let (batch, seq) = (shape[0], shape[1]);
-            let patches = (cfg.vision.image_size / cfg.vision.patch_size).pow(2);
-            let mut text = Vec::new();
-            for row in ids.chunks(seq) {
-                assert!(
-                    row[..patches].iter().all(|&t| t as usize == cfg.image_token_id),
-                    "PaliGemma prompts start with one image token per patch"
-                );
-                text.extend_from_slice(&row[patches..]);
-            }
-            let text = Tensor::<2, Int>::from_data(TensorData::new(text, [batch, seq - patches]), device);
-            let token_types = match file.read_i64("input.token_type_ids") {
-                Ok((types, _)) => types,
-                Err(_) => vec![0; batch * seq],
-            };
-            let visible = prefix_lm_visibility(&token_types, batch, seq, device);
+            let (types, _) = file.read_i64("input.token_type_ids").expect("token_type_ids");
             let positions = positions_or_arange(&file, batch, seq, device);
-            let logits = model.forward(pixels, text, visible, positions);
+            let logits = model
+                .forward_hf(&cfg, pixels, &ids, &types, positions)
+                .unwrap_or_else(|e| panic!("{e}"));
             max_abs_diff(logits, float_input(&file, "output.logits", device))
         }
         other => panic!("{}: unknown fixture kind `{other}`", path.display()),

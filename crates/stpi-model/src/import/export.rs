@@ -1,5 +1,8 @@
 //! Writing a module's parameters as f32 safetensors under their module paths (SPEC §7
 //! `model.safetensors`), the format [`super::Layout::Native`] reads back.
+//!
+//! Linear weights are written as PyTorch stores them, [out, in], so that our files read like any
+//! other checkpoint (in Python too) and go back in through the same import path.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -16,6 +19,7 @@ pub fn collect_parameters<M: Module>(module: &M, prefix: &str) -> BTreeMap<Strin
     let mut collector = Collector {
         prefix: prefix.to_string(),
         path: Vec::new(),
+        containers: Vec::new(),
         tensors: BTreeMap::new(),
     };
     module.visit(&mut collector);
@@ -41,20 +45,27 @@ pub fn save_safetensors<M: Module>(
 struct Collector {
     prefix: String,
     path: Vec<String>,
+    containers: Vec<String>,
     tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
 }
 
 impl ModuleVisitor for Collector {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
+    fn enter_module(&mut self, name: &str, container_type: &str) {
         self.path.push(name.to_string());
+        self.containers.push(container_type.to_string());
     }
 
     fn exit_module(&mut self, _name: &str, _container_type: &str) {
         self.path.pop();
+        self.containers.pop();
     }
 
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let tensor = param.val();
+        let tensor = if super::is_linear_weight(&self.containers, &self.path) && D == 2 {
+            param.val().swap_dims(0, 1)
+        } else {
+            param.val()
+        };
         let shape = tensor.dims().to_vec();
         let values = tensor
             .into_data()

@@ -151,8 +151,7 @@ struct Filler<'a> {
 }
 
 impl Filler<'_> {
-    /// The source tensor in our layout: PyTorch stores a linear map as [out, in], Burn's
-    /// `Linear` as [in, out].
+    /// The source tensor in our layout (linear weights transposed).
     fn fetch(&self, local: &str, expected: &[usize]) -> Result<Option<TensorData>, ModelError> {
         let Some(source) = self.plan.get(local) else {
             return Ok(None);
@@ -167,9 +166,7 @@ impl Filler<'_> {
                 shape[0] = block;
             }
         }
-        let is_linear_weight = self.containers.last().is_some_and(|c| c == "Struct:Linear")
-            && self.path.last().is_some_and(|p| p == "weight");
-        if is_linear_weight && shape.len() == 2 {
+        if super::is_linear_weight(&self.containers, &self.path) && shape.len() == 2 {
             values = transpose(&values, shape[0], shape[1]);
             shape.swap(0, 1);
         }

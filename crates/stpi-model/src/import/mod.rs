@@ -15,3 +15,9 @@ pub use checkpoint::Checkpoint;
 pub use export::save_safetensors;
 pub use layout::Layout;
 pub use loader::{ImportReport, import_into};
+
+/// PyTorch stores a linear map's weight as [out, in], Burn's `Linear` as [in, out]; import and
+/// export transpose exactly these parameters.
+fn is_linear_weight(containers: &[String], path: &[String]) -> bool {
+    containers.last().is_some_and(|c| c == "Struct:Linear") && path.last().is_some_and(|p| p == "weight")
+}
