@@ -4,8 +4,14 @@
 
 pub mod attention;
 pub mod dinov2;
+pub mod dual_generator;
 pub mod error;
+pub mod flow;
+pub mod fusion;
 pub mod gemma;
+pub mod geometry_adapter;
+pub mod groups;
+pub mod heads;
 pub mod hf_config;
 pub mod import;
 pub mod interpolate;
@@ -13,8 +19,11 @@ pub mod layer_norm;
 pub mod mixture;
 pub mod paligemma;
 pub mod pi05;
+pub mod prompts;
 pub mod rms_norm;
 pub mod rope;
 pub mod siglip;
+pub mod stpi;
+pub mod time_encoder;
 
 pub use error::ModelError;

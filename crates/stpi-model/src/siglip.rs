@@ -175,7 +175,7 @@ pub(crate) fn check_vit_sizes(
             message: expected.to_string(),
         })
     };
-    if heads == 0 || width % heads != 0 {
+    if heads == 0 || !width.is_multiple_of(heads) {
         return bad("heads", "a non-zero divisor of width");
     }
     if patch_size == 0 || image_size < patch_size {

@@ -1,0 +1,289 @@
+//! The structural claims of ST-π (SPEC §3), tested on the real network: information flows only
+//! where the masks say, f_4D starts as f_v, every parameter has one group, and a frozen group
+//! receives no gradient.
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use stpi_model::dual_generator::Generators;
+use stpi_model::fusion::Observation;
+use stpi_model::groups::{ALL_GROUPS, Group, parameter_table, set_trainable};
+use stpi_model::prompts::PromptMask;
+use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
+
+/// Random weights everywhere except W_F, so that zero-initialised layers (adaRMS) hide nothing.
+struct Randomise;
+
+impl ModuleMapper for Randomise {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let noise = Tensor::random(tensor.shape(), Distribution::Normal(0.0, 0.3), &tensor.device());
+        Param::from_mapped_value(id, noise, mapper)
+    }
+}
+
+fn model(config: &StPiConfig, device: &Device) -> StPi {
+    config.validate().expect("valid config");
+    config.init(device).map(&mut Randomise)
+}
+
+const BATCH: usize = 2;
+
+fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
+    let s = &config.shape;
+    let frames = config.observation.frames(s.frames);
+    let size = config.vision.image_size;
+    let pixels = || {
+        Tensor::<5>::random([BATCH, frames * s.views, 3, size, size], Distribution::Uniform(-1.0, 1.0), device)
+    };
+    let times: Vec<f32> = (0..BATCH)
+        .flat_map(|_| (0..frames).map(|i| -0.5 * (frames - 1 - i) as f32))
+        .collect();
+    let vocab = config.llm.vocab_size.unwrap() as i64;
+    let ids = |n: usize, salt: i64| -> Vec<i64> { (0..n as i64).map(|i| (i * 7 + salt) % vocab).collect() };
+    let layout = config.layout();
+    let mut prefix_valid = vec![true; BATCH * layout.prefix_len()];
+    prefix_valid[layout.prefix_len() - 1] = false; // one padded instruction slot in sample 0
+    let mut caption_valid = vec![true; BATCH * s.prompts * s.caption_tokens];
+    caption_valid[s.caption_tokens - 1] = false;
+    (
+        Observations {
+            siglip_pixels: pixels(),
+            dino_pixels: pixels(),
+            timestamps: Tensor::from_data(TensorData::new(times, [BATCH, frames]), device),
+        },
+        TextInputs {
+            instruction_ids: Tensor::from_data(TensorData::new(ids(BATCH * s.instruction_tokens, 3), [BATCH, s.instruction_tokens]), device),
+            caption_ids: Tensor::<1, Int>::from_data(TensorData::new(ids(BATCH * s.prompts * s.caption_tokens, 11), [BATCH * s.prompts * s.caption_tokens]), device)
+                .reshape([BATCH, s.prompts, s.caption_tokens]),
+            prefix_valid,
+            caption_valid,
+        },
+    )
+}
+
+fn clone_text(t: &TextInputs) -> TextInputs {
+    TextInputs {
+        instruction_ids: t.instruction_ids.clone(),
+        caption_ids: t.caption_ids.clone(),
+        prefix_valid: t.prefix_valid.clone(),
+        caption_valid: t.caption_valid.clone(),
+    }
+}
+
+/// Hidden states of sequence slots `range`, as host values.
+fn rows(hidden: &Tensor<3>, start: usize, len: usize) -> TensorData {
+    hidden.clone().narrow(1, start, len).into_data()
+}
+
+fn differs(a: &TensorData, b: &TensorData) -> bool {
+    a != b
+}
+
+fn perturb<const D: usize>(param: &Param<Tensor<D>>, index: usize, dim: usize) -> Param<Tensor<D>> {
+    let t = param.val();
+    let mut shape = t.dims();
+    shape[dim] = 1;
+    let device = t.device();
+    let bump = Tensor::<D>::ones(shape, &device);
+    let mut full = t.zeros_like();
+    let mut ranges: Vec<std::ops::Range<usize>> = t.dims().iter().map(|&n| 0..n).collect();
+    ranges[dim] = index..index + 1;
+    full = full.slice_assign(ranges.as_slice(), bump);
+    Param::from_tensor(t + full)
+}
+
+#[test]
+fn fusion_at_initialisation_passes_f_v_through_exactly() {
+    let device = Device::default();
+    let config = StPiConfig {
+        observation: Observation::ThreeD,
+        ..StPiConfig::tiny()
+    };
+    let model = config.init(&device);
+    let (obs, _) = inputs(&config, &device);
+    let f_4d = model.encode_observation(&obs);
+    let [b, n, c, h, w] = obs.siglip_pixels.dims();
+    let f_v = model.vision_proj.forward(model.vision.forward(obs.siglip_pixels.reshape([b * n, c, h, w])));
+    assert_eq!(f_4d.into_data(), f_v.reshape([b, n * config.grid().pow(2), config.llm.width]).into_data());
+}
+
+#[test]
+fn a_prompt_sees_earlier_prompts_only_under_causal() {
+    let device = Device::default();
+    let config = StPiConfig::tiny();
+    let layout = config.layout();
+    let base = model(&config, &device);
+    let (obs, text) = inputs(&config, &device);
+    let block = |k: usize| (layout.semantic_index(k, 0), config.shape.semantic + 2);
+
+    let a = base.plan(&obs, clone_text(&text)).hidden;
+    let mut changed = base.clone();
+    changed.prompts.semantic = perturb(&changed.prompts.semantic, 1, 0); // the last block's queries
+    let b = changed.plan(&obs, clone_text(&text)).hidden;
+    let (s0, l0) = block(0);
+    let (s1, l1) = block(1);
+    assert_eq!(rows(&a, s0, l0), rows(&b, s0, l0), "block 1 must not see block 2 under causal");
+    assert_eq!(rows(&a, 0, layout.prefix_len()), rows(&b, 0, layout.prefix_len()), "the prefix sees no prompt");
+    assert!(differs(&rows(&a, s1, l1), &rows(&b, s1, l1)));
+
+    for (mode, sees) in [(PromptMask::Bidirectional, true), (PromptMask::None, false)] {
+        let mut m = base.clone();
+        m.config.prompt_mask = mode;
+        let a = m.plan(&obs, clone_text(&text)).hidden;
+        m.prompts.semantic = perturb(&m.prompts.semantic, 1, 0);
+        let b = m.plan(&obs, clone_text(&text)).hidden;
+        assert_eq!(differs(&rows(&a, s0, l0), &rows(&b, s0, l0)), sees, "{mode:?}");
+    }
+}
+
+#[test]
+fn captions_are_seen_only_by_later_tokens_of_their_own_caption() {
+    let device = Device::default();
+    let config = StPiConfig::tiny();
+    let layout = config.layout();
+    let m = model(&config, &device);
+    let (obs, text) = inputs(&config, &device);
+    let a = m.plan(&obs, clone_text(&text)).hidden;
+    let mut other = clone_text(&text);
+    // Change caption 1's second token.
+    let c = config.shape.caption_tokens;
+    let mut ids: Vec<i64> = other.caption_ids.to_data().convert::<i64>().try_to_vec().unwrap();
+    ids[1] = (ids[1] + 5) % config.llm.vocab_size.unwrap() as i64;
+    other.caption_ids = Tensor::<1, Int>::from_data(TensorData::new(ids, [BATCH * config.shape.prompts * c]), &device)
+        .reshape([BATCH, config.shape.prompts, c]);
+    let b = m.plan(&obs, other).hidden;
+    let before = layout.caption_index(0, 1);
+    assert_eq!(rows(&a, 0, before), rows(&b, 0, before), "nothing before the token sees it");
+    let next = layout.caption_index(0, 2);
+    assert!(differs(&rows(&a, next, 1), &rows(&b, next, 1)), "a later token of the caption sees it");
+    let second = layout.caption_index(1, 0);
+    assert_eq!(rows(&a, second, c), rows(&b, second, c), "another caption does not see it");
+}
+
+#[test]
+fn generators_read_only_their_own_prompt_token() {
+    let device = Device::default();
+    let config = StPiConfig::tiny();
+    let (obs, text) = inputs(&config, &device);
+    let noisy = Tensor::<3>::random([BATCH, config.shape.horizon, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let tau = [0.3, 0.8];
+    for (generators, hidden_from) in [(Generators::Spatial, "temporal"), (Generators::Temporal, "spatial")] {
+        let mut m = model(&config, &device);
+        m.config.generators = generators;
+        let v = |m: &StPi| m.velocity(&m.plan(&obs, clone_text(&text)), noisy.clone(), &tau).into_data();
+        let a = v(&m);
+        let mut hidden = m.clone();
+        let mut seen = m.clone();
+        if hidden_from == "temporal" {
+            hidden.prompts.temporal = perturb(&hidden.prompts.temporal, 0, 0);
+            seen.prompts.spatial = perturb(&seen.prompts.spatial, 0, 0);
+        } else {
+            hidden.prompts.spatial = perturb(&hidden.prompts.spatial, 0, 0);
+            seen.prompts.temporal = perturb(&seen.prompts.temporal, 0, 0);
+        }
+        assert_eq!(a, v(&hidden), "{generators:?} must not read the {hidden_from} prompt token");
+        assert!(differs(&a, &v(&seen)), "{generators:?} reads its own prompt token");
+    }
+}
+
+#[test]
+fn the_temporal_generator_is_causal_over_action_steps() {
+    let device = Device::default();
+    let config = StPiConfig::tiny();
+    let (obs, text) = inputs(&config, &device);
+    let h = config.shape.horizon;
+    let noisy = Tensor::<3>::random([BATCH, h, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let mut later = noisy.clone();
+    later = later.clone().slice_assign([0..BATCH, h - 1..h, 0..config.action_dim], Tensor::ones([BATCH, 1, config.action_dim], &device) * 4.0);
+    for (generators, earlier_unchanged) in [(Generators::Temporal, true), (Generators::Spatial, false)] {
+        let mut m = model(&config, &device);
+        m.config.generators = generators;
+        let plan = m.plan(&obs, clone_text(&text));
+        let a = m.velocity(&plan, noisy.clone(), &[0.5, 0.5]).narrow(1, 0, h - 1).into_data();
+        let b = m.velocity(&plan, later.clone(), &[0.5, 0.5]).narrow(1, 0, h - 1).into_data();
+        assert_eq!(a == b, earlier_unchanged, "{generators:?}");
+    }
+}
+
+#[test]
+fn every_parameter_has_exactly_one_group_and_paper_counts_match() {
+    let device = Device::default();
+    for config in [StPiConfig::tiny(), StPiConfig::paper()] {
+        // Lazy parameters: the paper-scale model is counted from shapes, never allocated.
+        let model = config.init(&device);
+        let (table, orphans) = parameter_table(&model);
+        assert!(orphans.is_empty(), "parameters outside every group: {orphans:?}");
+        assert_eq!(table.iter().map(|(_, n)| n).sum::<usize>(), model.num_params());
+    }
+    let (table, _) = parameter_table(&StPiConfig::paper().init(&device));
+    let count = |g: Group| table.iter().find(|(x, _)| *x == g).unwrap().1;
+    assert_eq!(count(Group::Vision), 412_442_352);
+    assert_eq!(count(Group::Llm), 2_508_531_712);
+    assert_eq!(count(Group::GeometryEncoder), 304_371_712, "DINOv2-L/14 + 4 registers with its 518-pixel table");
+    assert_eq!(count(Group::LlmLora), 0, "no adapters until LoRA is applied");
+    assert_eq!(ALL_GROUPS.len(), 15);
+}
+
+/// Records which parameters received a gradient and whether it is non-zero.
+struct GradientCheck<'a> {
+    grads: &'a burn::tensor::Gradients,
+    path: Vec<String>,
+    seen: Vec<(String, bool)>,
+}
+
+impl ModuleVisitor for GradientCheck<'_> {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let nonzero = param
+            .val()
+            .grad(self.grads)
+            .is_some_and(|g| g.abs().sum().into_scalar::<f32>() > 0.0);
+        self.seen.push((self.path.join("."), nonzero));
+    }
+}
+
+#[test]
+fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
+    let device = Device::default().autodiff();
+    let config = StPiConfig::tiny();
+    let stage1 = [
+        Group::GeometryAdapter,
+        Group::Fusion,
+        Group::TimeEncoder,
+        Group::PromptsSpatial,
+        Group::HeadsSpatial,
+    ];
+    let m = set_trainable(model(&config, &device), &stage1);
+    let (obs, text) = inputs(&config, &device);
+    let readout = m.readout(&m.plan(&obs, text));
+    let target = Tensor::<3>::zeros(readout.spatial.dims(), &device);
+    let valid = Tensor::<3, Int>::ones(readout.spatial.dims(), &device).bool();
+    let loss = stpi_losses::spatial_l1(readout.spatial, target, valid).unwrap();
+    let grads = loss.backward();
+    let mut check = GradientCheck {
+        grads: &grads,
+        path: Vec::new(),
+        seen: Vec::new(),
+    };
+    m.visit(&mut check);
+    for (path, nonzero) in &check.seen {
+        let group = Group::of(path).unwrap();
+        if stage1.contains(&group) {
+            continue;
+        }
+        assert!(!nonzero, "frozen `{path}` ({group}) received a gradient");
+    }
+    for group in stage1 {
+        assert!(
+            check.seen.iter().any(|(p, nz)| *nz && Group::of(p) == Some(group)),
+            "trainable {group} received no gradient"
+        );
+    }
+}
