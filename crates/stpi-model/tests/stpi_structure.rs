@@ -287,3 +287,42 @@ fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
         );
     }
 }
+
+/// SPEC §3.8: one Euler step of ours from τ equals one openpi step from t = 1 − τ on the same
+/// weights, where openpi feeds sincos(t) to the expert and integrates its raw output with
+/// dt = −1/T. Written out here from openpi's convention, independently of `StPi::velocity`.
+#[test]
+fn an_euler_step_from_tau_equals_openpis_step_from_one_minus_tau() {
+    use stpi_model::dual_generator::Generator;
+    use stpi_model::mixture::{ExpertTokens, joint_forward};
+
+    let device = Device::default();
+    let mut config = StPiConfig::tiny();
+    config.generators = Generators::Spatial;
+    let m = model(&config, &device);
+    let (obs, text) = inputs(&config, &device);
+    let plan = m.plan(&obs, text);
+    let h = config.shape.horizon;
+    let x = Tensor::<3>::random([BATCH, h, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let (tau, steps) = (0.3f32, 10.0);
+    let ours = x.clone() + m.velocity(&plan, x.clone(), &[tau; BATCH]) / steps;
+
+    let layout = config.layout();
+    let t = 1.0 - tau;
+    let cond = m.action_io.time_conditioning(&[t; BATCH], &device);
+    let after = |b: usize| plan.attention.host_positions[b * layout.len() + layout.spatial_index(0)] + 1;
+    let positions: Vec<i64> = (0..BATCH).flat_map(|b| (0..h as i64).map(move |i| after(b) + i)).collect();
+    let out = joint_forward(
+        vec![ExpertTokens {
+            decoder: &m.expert,
+            x: m.action_io.action_in_proj.forward(x.clone()),
+            positions: Tensor::from_data(TensorData::new(positions, [BATCH, h]), &device),
+            cond: Some(cond),
+        }],
+        Generator::Spatial.visibility(&layout, &plan.prefix_valid, BATCH, h, &device),
+        Some(&plan.cache),
+    );
+    let openpi = x + m.action_io.action_out_proj.forward(out.hidden[0].clone()) * (-1.0 / steps);
+    let err = (ours - openpi).abs().max().into_scalar::<f32>();
+    assert!(err < 1e-6, "{err}");
+}
