@@ -1,0 +1,60 @@
+//! The paper's three-stage recipe (SPEC §6) as data: which parameter groups each stage and
+//! phase trains. Everything not listed is frozen.
+
+use std::fmt;
+
+use stpi_model::groups::Group;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// 1: representation alignment on the ScanNet series.
+    RepresentationAlignment,
+    /// 2a: behaviour planning on DROID-ST (captions and spatial prompts).
+    BehaviourPlanning,
+    /// 2b: behaviour planning with the temporal prompts and head.
+    TemporalPlanning,
+    /// 3: robotic fine-tuning of the action expert.
+    RoboticFineTuning,
+}
+
+impl Stage {
+    /// Parses `--stage` / the config's `stage`: 1, 2 (= 2a), 2a, 2b or 3.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text {
+            "1" => Ok(Stage::RepresentationAlignment),
+            "2" | "2a" => Ok(Stage::BehaviourPlanning),
+            "2b" => Ok(Stage::TemporalPlanning),
+            "3" => Ok(Stage::RoboticFineTuning),
+            other => Err(format!("unknown stage `{other}`; expected 1, 2, 2a, 2b or 3")),
+        }
+    }
+
+    pub fn trainable(self) -> &'static [Group] {
+        use Group::*;
+        match self {
+            Stage::RepresentationAlignment => &[GeometryAdapter, Fusion, TimeEncoder, PromptsSpatial, HeadsSpatial],
+            Stage::BehaviourPlanning => &[LlmLora, PromptsSemantic, PromptsSpatial, HeadsSpatial],
+            Stage::TemporalPlanning => &[
+                LlmLora,
+                PromptsSemantic,
+                PromptsSpatial,
+                HeadsSpatial,
+                TimeEncoder,
+                PromptsTemporal,
+                HeadsTemporal,
+            ],
+            Stage::RoboticFineTuning => &[LlmLora, Expert, ActionIo, HeadsSpatial, HeadsTemporal],
+        }
+    }
+}
+
+impl fmt::Display for Stage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Stage::RepresentationAlignment => "1 (representation alignment)",
+            Stage::BehaviourPlanning => "2a (behaviour planning)",
+            Stage::TemporalPlanning => "2b (temporal planning)",
+            Stage::RoboticFineTuning => "3 (robotic fine-tuning)",
+        })
+    }
+}
