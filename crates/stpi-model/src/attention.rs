@@ -55,7 +55,12 @@ pub fn causal_visibility(batch: usize, seq: usize, device: &Device) -> Tensor<3,
 /// sees the prefix and the tokens up to itself.
 ///
 /// is_prefix: [batch · seq] flags, row-major. Returns [batch, seq, seq].
-pub fn prefix_lm_visibility(is_prefix: &[bool], batch: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+pub fn prefix_lm_visibility(
+    is_prefix: &[bool],
+    batch: usize,
+    seq: usize,
+    device: &Device,
+) -> Tensor<3, Bool> {
     assert_eq!(is_prefix.len(), batch * seq, "one prefix flag per token");
     let mut visible = Vec::with_capacity(batch * seq * seq);
     for flags in is_prefix.chunks(seq) {

@@ -71,13 +71,17 @@ impl Generator {
         let reads: Vec<bool> = (0..len).map(|i| self.reads(layout.slot(i))).collect();
         let mut visible = Vec::with_capacity(batch * horizon * (len + horizon));
         for b in 0..batch {
-            let valid = |i: usize| i >= layout.prefix_len() || prefix_valid[b * layout.prefix_len() + i];
+            let valid =
+                |i: usize| i >= layout.prefix_len() || prefix_valid[b * layout.prefix_len() + i];
             for q in 0..horizon {
                 visible.extend((0..len).map(|i| reads[i] && valid(i)));
                 visible.extend((0..horizon).map(|k| self.action_sees(q, k)));
             }
         }
-        Tensor::from_data(TensorData::new(visible, [batch, horizon, len + horizon]), device)
+        Tensor::from_data(
+            TensorData::new(visible, [batch, horizon, len + horizon]),
+            device,
+        )
     }
 }
 

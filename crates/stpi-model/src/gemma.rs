@@ -11,8 +11,8 @@ use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
-use crate::rms_norm::RmsNorm;
 use crate::mixture::{ExpertTokens, joint_forward};
+use crate::rms_norm::RmsNorm;
 use crate::rope::RopeTables;
 
 /// Sizes of one Gemma decoder. `head_dim` is free: Gemma-2B has 8 heads of 256 on a 2048 width,
@@ -138,11 +138,14 @@ impl GemmaConfig {
                 message: expected.to_string(),
             })
         };
-        if self.kv_heads == 0 || self.heads % self.kv_heads != 0 {
+        if self.kv_heads == 0 || !self.heads.is_multiple_of(self.kv_heads) {
             return bad("kv_heads", "a non-zero divisor of heads");
         }
-        if self.head_dim % 2 != 0 {
-            return bad("head_dim", "an even number (rotary embeddings rotate pairs)");
+        if !self.head_dim.is_multiple_of(2) {
+            return bad(
+                "head_dim",
+                "an even number (rotary embeddings rotate pairs)",
+            );
         }
         if self.width == 0 || self.depth == 0 || self.mlp_width == 0 {
             return bad("width/depth/mlp_width", "non-zero");
@@ -269,7 +272,9 @@ impl GemmaLayer {
         cond: Option<&Tensor<2>>,
     ) -> Tensor<3> {
         let [batch, heads, seq, head_dim] = attended.dims();
-        let attended = attended.swap_dims(1, 2).reshape([batch, seq, heads * head_dim]);
+        let attended = attended
+            .swap_dims(1, 2)
+            .reshape([batch, seq, heads * head_dim]);
         let x = gated_residual(x, self.self_attn.o_proj.forward(attended), gate);
         let (y, gate) = self.post_attention_layernorm.forward(x.clone(), cond);
         gated_residual(x, self.mlp.forward(y), gate)

@@ -75,7 +75,12 @@ impl Group {
         ALL_GROUPS
             .into_iter()
             .filter(|g| *g != Group::LlmLora)
-            .find(|g| path == g.name() || path.strip_prefix(g.name()).is_some_and(|rest| rest.starts_with('.')))
+            .find(|g| {
+                path == g.name()
+                    || path
+                        .strip_prefix(g.name())
+                        .is_some_and(|rest| rest.starts_with('.'))
+            })
     }
 }
 
@@ -89,10 +94,16 @@ impl FromStr for Group {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        ALL_GROUPS.into_iter().find(|g| g.name() == s).ok_or_else(|| {
-            let names: Vec<_> = ALL_GROUPS.iter().map(|g| g.name()).collect();
-            format!("unknown parameter group `{s}`; expected one of {}", names.join(", "))
-        })
+        ALL_GROUPS
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = ALL_GROUPS.iter().map(|g| g.name()).collect();
+                format!(
+                    "unknown parameter group `{s}`; expected one of {}",
+                    names.join(", ")
+                )
+            })
     }
 }
 
@@ -129,7 +140,11 @@ impl ModuleVisitor for Counter {
         let n = param.lazy_shape().num_elements();
         match Group::of(&path) {
             Some(group) => {
-                let slot = self.counts.iter_mut().find(|(g, _)| *g == group).expect("every group is counted");
+                let slot = self
+                    .counts
+                    .iter_mut()
+                    .find(|(g, _)| *g == group)
+                    .expect("every group is counted");
                 slot.1 += n;
             }
             None => self.orphans.push(path),

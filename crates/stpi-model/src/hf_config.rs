@@ -17,13 +17,20 @@ pub fn usize_field(json: &Value, field: &str, source: &str) -> Result<usize, Mod
         .ok_or_else(|| field_error(source, field, "missing; expected a non-negative integer"))
 }
 
-pub fn optional_usize(json: &Value, field: &str, source: &str) -> Result<Option<usize>, ModelError> {
+pub fn optional_usize(
+    json: &Value,
+    field: &str,
+    source: &str,
+) -> Result<Option<usize>, ModelError> {
     match json.get(field) {
         None | Some(Value::Null) => Ok(None),
-        Some(v) => v
-            .as_u64()
-            .map(|n| Some(n as usize))
-            .ok_or_else(|| field_error(source, field, &format!("expected a non-negative integer, found {v}"))),
+        Some(v) => v.as_u64().map(|n| Some(n as usize)).ok_or_else(|| {
+            field_error(
+                source,
+                field,
+                &format!("expected a non-negative integer, found {v}"),
+            )
+        }),
     }
 }
 

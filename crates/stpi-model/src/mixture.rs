@@ -95,7 +95,13 @@ pub fn joint_forward(
     }
     let ropes: Vec<_> = experts
         .iter()
-        .map(|e| rope_tables(e.positions.clone(), lead.head_dim, e.decoder.config.rope_theta))
+        .map(|e| {
+            rope_tables(
+                e.positions.clone(),
+                lead.head_dim,
+                e.decoder.config.rope_theta,
+            )
+        })
         .collect();
     let lens: Vec<usize> = experts.iter().map(|e| e.x.dims()[1]).collect();
     let mut xs: Vec<Tensor<3>> = experts.iter().map(|e| e.x.clone()).collect();
@@ -117,7 +123,10 @@ pub fn joint_forward(
         let (k_all, v_all) = match past {
             Some(past) => {
                 let LayerKv { k: pk, v: pv } = past.layers[layer].clone();
-                (Tensor::cat(vec![pk, k.clone()], 2), Tensor::cat(vec![pv, v.clone()], 2))
+                (
+                    Tensor::cat(vec![pk, k.clone()], 2),
+                    Tensor::cat(vec![pv, v.clone()], 2),
+                )
             }
             None => (k.clone(), v.clone()),
         };
@@ -157,7 +166,11 @@ mod tests {
     impl ModuleMapper for Randomise {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
             let (id, tensor, mapper) = param.consume();
-            let noise = Tensor::random(tensor.shape(), Distribution::Normal(0.0, 0.2), &tensor.device());
+            let noise = Tensor::random(
+                tensor.shape(),
+                Distribution::Normal(0.0, 0.2),
+                &tensor.device(),
+            );
             Param::from_mapped_value(id, noise, mapper)
         }
     }
@@ -181,7 +194,11 @@ mod tests {
         Setup {
             prefix: Tensor::random([BATCH, PREFIX, vlm.config.width], normal, device),
             suffix: Tensor::random([BATCH, SUFFIX, expert.config.width], normal, device),
-            cond: Tensor::random([BATCH, expert.config.adarms_cond_width.unwrap()], normal, device),
+            cond: Tensor::random(
+                [BATCH, expert.config.adarms_cond_width.unwrap()],
+                normal,
+                device,
+            ),
             vlm,
             expert,
         }
@@ -222,9 +239,14 @@ mod tests {
     /// exactly its row of the joint prefix-LM mask. Returns [batch, SUFFIX, PREFIX + SUFFIX].
     fn suffix_after_cache(device: &Device) -> Tensor<3, Bool> {
         let rows: Vec<bool> = (0..BATCH)
-            .flat_map(|_| (0..SUFFIX).flat_map(|q| (0..PREFIX + SUFFIX).map(move |k| k <= PREFIX + q)))
+            .flat_map(|_| {
+                (0..SUFFIX).flat_map(|q| (0..PREFIX + SUFFIX).map(move |k| k <= PREFIX + q))
+            })
             .collect();
-        Tensor::from_data(burn::tensor::TensorData::new(rows, [BATCH, SUFFIX, PREFIX + SUFFIX]), device)
+        Tensor::from_data(
+            burn::tensor::TensorData::new(rows, [BATCH, SUFFIX, PREFIX + SUFFIX]),
+            device,
+        )
     }
 
     fn max_abs_diff(a: Tensor<3>, b: Tensor<3>) -> f32 {
@@ -244,7 +266,7 @@ mod tests {
                 positions: positions(0, PREFIX, &device),
                 cond: None,
             }],
-            prefix_lm_visibility(&vec![true; BATCH * PREFIX], BATCH, PREFIX, &device),
+            prefix_lm_visibility(&[true; BATCH * PREFIX], BATCH, PREFIX, &device),
             None,
         );
         assert_eq!(prefix_only.cache.len(), PREFIX);
@@ -260,7 +282,10 @@ mod tests {
         );
         let prefix_err = max_abs_diff(prefix_only.hidden[0].clone(), together.hidden[0].clone());
         let suffix_err = max_abs_diff(suffix_only.hidden[0].clone(), together.hidden[1].clone());
-        assert!(prefix_err < 1e-5 && suffix_err < 1e-5, "prefix {prefix_err}, suffix {suffix_err}");
+        assert!(
+            prefix_err < 1e-5 && suffix_err < 1e-5,
+            "prefix {prefix_err}, suffix {suffix_err}"
+        );
     }
 
     #[test]
@@ -269,7 +294,11 @@ mod tests {
         let s = setup(&device);
         let a = joint(&s, s.suffix.clone(), &device);
         let b = joint(&s, s.suffix.clone() * 3.0 + 1.0, &device);
-        assert_eq!(a.hidden[0].to_data(), b.hidden[0].to_data(), "prefix must be bit-identical");
+        assert_eq!(
+            a.hidden[0].to_data(),
+            b.hidden[0].to_data(),
+            "prefix must be bit-identical"
+        );
         assert!(max_abs_diff(a.hidden[1].clone(), b.hidden[1].clone()) > 1e-3);
     }
 
@@ -282,7 +311,7 @@ mod tests {
         let expert = GemmaConfig::tiny_expert().init(&device);
         let out = expert.forward_embeddings(
             s.suffix.clone(),
-            prefix_lm_visibility(&vec![true; BATCH * SUFFIX], BATCH, SUFFIX, &device),
+            prefix_lm_visibility(&[true; BATCH * SUFFIX], BATCH, SUFFIX, &device),
             positions(0, SUFFIX, &device),
             Some(s.cond.clone()),
         );

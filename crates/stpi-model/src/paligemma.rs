@@ -34,7 +34,8 @@ impl PaliGemmaConfig {
 
     /// Reads an HF PaliGemma `config.json` (`vision_config`, `text_config`, `image_token_index`).
     pub fn from_hf(json: &serde_json::Value, source: &str) -> Result<Self, ModelError> {
-        let vision = SiglipConfig::from_hf(hf_config::object(json, "vision_config", source)?, source)?;
+        let vision =
+            SiglipConfig::from_hf(hf_config::object(json, "vision_config", source)?, source)?;
         let llm = GemmaConfig::from_hf(hf_config::object(json, "text_config", source)?, source)?;
         let image_token_id = match hf_config::optional_usize(json, "image_token_id", source)? {
             Some(id) => id,
@@ -87,7 +88,10 @@ impl PaliGemma {
         visible: Tensor<3, Bool>,
         positions: Tensor<2, Int>,
     ) -> Tensor<3> {
-        let x = Tensor::cat(vec![self.embed_images(pixel_values), self.llm.embed(text_ids)], 1);
+        let x = Tensor::cat(
+            vec![self.embed_images(pixel_values), self.llm.embed(text_ids)],
+            1,
+        );
         let hidden = self.llm.forward_embeddings(x, visible, positions, None);
         self.llm.logits(hidden)
     }
@@ -109,20 +113,29 @@ impl PaliGemma {
         if input_ids.len() != batch * seq || token_type_ids.len() != batch * seq || seq < patches {
             return Err(ModelError::Config {
                 field: "input_ids".into(),
-                message: format!("expected {batch}×{seq} ids and token types with ≥ {patches} image slots"),
+                message: format!(
+                    "expected {batch}×{seq} ids and token types with ≥ {patches} image slots"
+                ),
             });
         }
         let mut text = Vec::with_capacity(batch * (seq - patches));
         for row in input_ids.chunks(seq) {
-            if row[..patches].iter().any(|&t| t != config.image_token_id as i64) {
+            if row[..patches]
+                .iter()
+                .any(|&t| t != config.image_token_id as i64)
+            {
                 return Err(ModelError::Config {
                     field: "input_ids".into(),
-                    message: format!("PaliGemma prompts start with {patches} image tokens (id {})", config.image_token_id),
+                    message: format!(
+                        "PaliGemma prompts start with {patches} image tokens (id {})",
+                        config.image_token_id
+                    ),
                 });
             }
             text.extend_from_slice(&row[patches..]);
         }
-        let text = Tensor::<2, Int>::from_data(TensorData::new(text, [batch, seq - patches]), &device);
+        let text =
+            Tensor::<2, Int>::from_data(TensorData::new(text, [batch, seq - patches]), &device);
         let is_prefix: Vec<bool> = token_type_ids.iter().map(|&t| t == 0).collect();
         let visible = prefix_lm_visibility(&is_prefix, batch, seq, &device);
         Ok(self.forward(pixel_values, text, visible, positions))

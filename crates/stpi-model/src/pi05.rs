@@ -100,7 +100,10 @@ impl ActionIo {
     pub fn time_conditioning(&self, t: &[f32], device: &Device) -> Tensor<2> {
         let width = self.time_mlp_in.weight.dims()[0];
         let emb = sincos_time_embedding(t, width, 4e-3, 4.0, device);
-        silu(self.time_mlp_out.forward(silu(self.time_mlp_in.forward(emb))))
+        silu(
+            self.time_mlp_out
+                .forward(silu(self.time_mlp_in.forward(emb))),
+        )
     }
 }
 
@@ -121,7 +124,11 @@ pub fn sincos_time_embedding(
     for &time in t {
         let angles: Vec<f64> = (0..half)
             .map(|i| {
-                let fraction = if half > 1 { i as f64 / (half - 1) as f64 } else { 0.0 };
+                let fraction = if half > 1 {
+                    i as f64 / (half - 1) as f64
+                } else {
+                    0.0
+                };
                 let period = min_period * (max_period / min_period).powf(fraction);
                 f64::from(time) * 2.0 * PI / period
             })
@@ -129,5 +136,8 @@ pub fn sincos_time_embedding(
         values.extend(angles.iter().map(|a| a.sin() as f32));
         values.extend(angles.iter().map(|a| a.cos() as f32));
     }
-    Tensor::from_data(burn::tensor::TensorData::new(values, [t.len(), width]), device)
+    Tensor::from_data(
+        burn::tensor::TensorData::new(values, [t.len(), width]),
+        device,
+    )
 }

@@ -105,7 +105,10 @@ impl SequenceLayout {
         } else if index < prefix {
             Slot::Instruction(index - self.observation)
         } else if index < prefix + blocks {
-            let (prompt, offset) = ((index - prefix) / self.block_len(), (index - prefix) % self.block_len());
+            let (prompt, offset) = (
+                (index - prefix) / self.block_len(),
+                (index - prefix) % self.block_len(),
+            );
             match offset {
                 o if o < self.semantic => Slot::Semantic { prompt, query: o },
                 o if o == self.semantic => Slot::Spatial(prompt),
@@ -125,10 +128,13 @@ impl SequenceLayout {
     pub fn allows(&self, mode: PromptMask, q: Slot, k: Slot) -> bool {
         let in_prefix = |s: Slot| matches!(s, Slot::Observation(_) | Slot::Instruction(_));
         let block_of = |s: Slot| match s {
-            Slot::Semantic { prompt, .. } | Slot::Spatial(prompt) | Slot::Temporal(prompt) => Some(prompt),
+            Slot::Semantic { prompt, .. } | Slot::Spatial(prompt) | Slot::Temporal(prompt) => {
+                Some(prompt)
+            }
             _ => None,
         };
-        let semantic_of = |s: Slot, p: usize| matches!(s, Slot::Semantic { prompt, .. } if prompt == p);
+        let semantic_of =
+            |s: Slot, p: usize| matches!(s, Slot::Semantic { prompt, .. } if prompt == p);
         if in_prefix(q) {
             return in_prefix(k);
         }
@@ -136,7 +142,9 @@ impl SequenceLayout {
             return true;
         }
         let prompt = match q {
-            Slot::Semantic { prompt, .. } | Slot::Spatial(prompt) | Slot::Temporal(prompt) => prompt,
+            Slot::Semantic { prompt, .. } | Slot::Spatial(prompt) | Slot::Temporal(prompt) => {
+                prompt
+            }
             Slot::Caption { prompt, .. } => prompt,
             _ => unreachable!("prefix queries handled above"),
         };
@@ -150,7 +158,16 @@ impl SequenceLayout {
         }
         match (q, k) {
             (Slot::Spatial(a), Slot::Spatial(b)) | (Slot::Temporal(a), Slot::Temporal(b)) => a == b,
-            (Slot::Caption { prompt: a, token: i }, Slot::Caption { prompt: b, token: j }) => a == b && j <= i,
+            (
+                Slot::Caption {
+                    prompt: a,
+                    token: i,
+                },
+                Slot::Caption {
+                    prompt: b,
+                    token: j,
+                },
+            ) => a == b && j <= i,
             _ => false,
         }
     }
@@ -180,7 +197,9 @@ impl SequenceLayout {
     /// prompts; absent sub-tasks are masked in the losses, not in attention).
     fn valid(&self, validity: &Validity<'_>, b: usize, index: usize) -> bool {
         match self.slot(index) {
-            Slot::Observation(_) | Slot::Instruction(_) => validity.prefix_valid[b * self.prefix_len() + index],
+            Slot::Observation(_) | Slot::Instruction(_) => {
+                validity.prefix_valid[b * self.prefix_len() + index]
+            }
             Slot::Caption { prompt, token } => {
                 validity.caption_valid[(b * self.prompts + prompt) * self.caption + token]
             }
@@ -218,7 +237,13 @@ impl SequenceLayout {
 
     /// The mask and positions for a batch under `mode`. A padding query sees only itself, so
     /// its row stays well defined without ever being attended.
-    pub fn attention(&self, mode: PromptMask, validity: &Validity<'_>, batch: usize, device: &Device) -> Attention {
+    pub fn attention(
+        &self,
+        mode: PromptMask,
+        validity: &Validity<'_>,
+        batch: usize,
+        device: &Device,
+    ) -> Attention {
         let len = self.len();
         let slots: Vec<Slot> = (0..len).map(|i| self.slot(i)).collect();
         let rule: Vec<bool> = slots
@@ -332,7 +357,12 @@ mod tests {
 
     fn table(rows: &[&str]) -> Vec<Vec<bool>> {
         rows.iter()
-            .map(|r| r.chars().filter(|c| !c.is_whitespace()).map(|c| c == '1').collect())
+            .map(|r| {
+                r.chars()
+                    .filter(|c| !c.is_whitespace())
+                    .map(|c| c == '1')
+                    .collect()
+            })
             .collect()
     }
 
@@ -361,7 +391,10 @@ mod tests {
                 for k in 0..LAYOUT.len() {
                     let expected = match (LAYOUT.slot(q), LAYOUT.slot(k)) {
                         (Slot::Observation(_) | Slot::Instruction(_), _) => causal[q][k],
-                        (qs, Slot::Semantic { prompt: j, .. } | Slot::Spatial(j) | Slot::Temporal(j)) => {
+                        (
+                            qs,
+                            Slot::Semantic { prompt: j, .. } | Slot::Spatial(j) | Slot::Temporal(j),
+                        ) => {
                             let k_own = match qs {
                                 Slot::Semantic { prompt, .. }
                                 | Slot::Spatial(prompt)
@@ -369,19 +402,35 @@ mod tests {
                                 | Slot::Caption { prompt, .. } => prompt,
                                 _ => unreachable!(),
                             };
-                            if j == k_own { causal[q][k] } else { mode.inter(k_own, j) }
+                            if j == k_own {
+                                causal[q][k]
+                            } else {
+                                mode.inter(k_own, j)
+                            }
                         }
                         _ => causal[q][k],
                     };
-                    assert_eq!(got[q][k], expected, "{mode:?} q={:?} k={:?}", LAYOUT.slot(q), LAYOUT.slot(k));
+                    assert_eq!(
+                        got[q][k],
+                        expected,
+                        "{mode:?} q={:?} k={:?}",
+                        LAYOUT.slot(q),
+                        LAYOUT.slot(k)
+                    );
                 }
             }
         }
         // Spot checks against the SPEC wording.
         let bidi = rule_matrix(PromptMask::Bidirectional);
-        assert!(bidi[LAYOUT.semantic_index(0, 0)][LAYOUT.temporal_index(2)], "block 1 sees block 3");
+        assert!(
+            bidi[LAYOUT.semantic_index(0, 0)][LAYOUT.temporal_index(2)],
+            "block 1 sees block 3"
+        );
         let none = rule_matrix(PromptMask::None);
-        assert!(!none[LAYOUT.semantic_index(2, 0)][LAYOUT.semantic_index(0, 1)], "no inter-block attention");
+        assert!(
+            !none[LAYOUT.semantic_index(2, 0)][LAYOUT.semantic_index(0, 1)],
+            "no inter-block attention"
+        );
     }
 
     #[test]
@@ -410,10 +459,17 @@ mod tests {
         assert_eq!(p[LAYOUT.semantic_index(0, 1)], 4);
         assert_eq!(p[LAYOUT.spatial_index(0)], 5);
         assert_eq!(p[LAYOUT.temporal_index(0)], 5);
-        assert_eq!(p[LAYOUT.semantic_index(1, 0)], 6, "block 2 continues after block 1");
+        assert_eq!(
+            p[LAYOUT.semantic_index(1, 0)],
+            6,
+            "block 2 continues after block 1"
+        );
         assert_eq!(p[LAYOUT.caption_index(0, 0)], 5, "pos(s_1,M) + 1 + 0");
         assert_eq!(p[LAYOUT.caption_index(0, 1)], 6);
-        assert_eq!(p[LAYOUT.caption_index(2, 1)], p[LAYOUT.semantic_index(2, 1)] + 2);
+        assert_eq!(
+            p[LAYOUT.caption_index(2, 1)],
+            p[LAYOUT.semantic_index(2, 1)] + 2
+        );
     }
 
     #[test]

@@ -41,7 +41,11 @@ impl RmsNorm {
 
     /// x: [batch, seq, width]; cond: [batch, cond_width], required by an adaptive norm.
     /// Returns y: [batch, seq, width] and, for an adaptive norm, the gate [batch, 1, width].
-    pub fn forward(&self, x: Tensor<3>, cond: Option<&Tensor<2>>) -> (Tensor<3>, Option<Tensor<3>>) {
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        cond: Option<&Tensor<2>>,
+    ) -> (Tensor<3>, Option<Tensor<3>>) {
         // Normalised in f32 whatever the activation dtype, as HF Gemma does: the mean of
         // squares loses too much in bf16.
         let dtype = x.dtype();
@@ -53,8 +57,8 @@ impl RmsNorm {
                 let modulation = dense.forward(cond.clone()).unsqueeze_dim::<3>(1); // [b, 1, 3·w]
                 let width = normed.dims()[2];
                 let part = |i: usize| modulation.clone().narrow(2, i * width, width);
-                let y = normed * (part(0).cast(FloatDType::F32) + 1.0)
-                    + part(1).cast(FloatDType::F32);
+                let y =
+                    normed * (part(0).cast(FloatDType::F32) + 1.0) + part(1).cast(FloatDType::F32);
                 (y.cast(dtype), Some(part(2)))
             }
             (Some(_), None) => {

@@ -151,20 +151,32 @@ impl StPiConfig {
         self.expert.validate()?;
         check_compatible(&self.llm, &self.expert)?;
         if self.llm.vocab_size.is_none() {
-            return bad("llm.vocab_size", "the VLM needs a vocabulary for instructions and captions".into());
+            return bad(
+                "llm.vocab_size",
+                "the VLM needs a vocabulary for instructions and captions".into(),
+            );
         }
         if self.expert.adarms_cond_width != Some(self.expert.width) {
-            return bad("expert.adarms_cond_width", format!("must equal expert.width ({})", self.expert.width));
+            return bad(
+                "expert.adarms_cond_width",
+                format!("must equal expert.width ({})", self.expert.width),
+            );
         }
         if self.geometry.patch_size != self.vision.patch_size {
             return bad(
                 "geometry.patch_size",
-                format!("must equal vision.patch_size ({}) so both encoders give the same token grid", self.vision.patch_size),
+                format!(
+                    "must equal vision.patch_size ({}) so both encoders give the same token grid",
+                    self.vision.patch_size
+                ),
             );
         }
         let pool = self.shape.history_pool;
-        if pool == 0 || self.grid() % pool != 0 {
-            return bad("shape.history_pool", format!("must divide the {}-token grid side", self.grid()));
+        if pool == 0 || !self.grid().is_multiple_of(pool) {
+            return bad(
+                "shape.history_pool",
+                format!("must divide the {}-token grid side", self.grid()),
+            );
         }
         for (field, value) in [
             ("shape.frames", self.shape.frames),
@@ -302,9 +314,14 @@ impl StPi {
         let d = config.llm.width;
         let flat = |t: Tensor<5>| t.reshape([batch * images, channels, height, width]);
 
-        let f_v = self.vision_proj.forward(self.vision.forward(flat(obs.siglip_pixels.clone())));
+        let f_v = self
+            .vision_proj
+            .forward(self.vision.forward(flat(obs.siglip_pixels.clone())));
         let f_g = if config.observation.uses_geometry() {
-            let patches = self.geometry.encoder.patch_tokens(flat(obs.dino_pixels.clone()));
+            let patches = self
+                .geometry
+                .encoder
+                .patch_tokens(flat(obs.dino_pixels.clone()));
             self.geometry.adapter.forward(patches)
         } else {
             f_v.zeros_like()
@@ -319,13 +336,17 @@ impl StPi {
         let f_4d = self.fusion.forward(f_v, f_g, phi); // [b·frames·views, tokens, D]
 
         let f_4d = f_4d.reshape([batch, frames, views * tokens, d]);
-        let current = f_4d.clone().narrow(1, frames - 1, 1).reshape([batch, views * tokens, d]);
+        let current = f_4d
+            .clone()
+            .narrow(1, frames - 1, 1)
+            .reshape([batch, views * tokens, d]);
         if frames == 1 {
             return current;
         }
         let pool = config.shape.history_pool;
         let history = history_pool(
-            f_4d.narrow(1, 0, frames - 1).reshape([batch * (frames - 1) * views, tokens, d]),
+            f_4d.narrow(1, 0, frames - 1)
+                .reshape([batch * (frames - 1) * views, tokens, d]),
             config.grid(),
             pool,
         )
@@ -343,7 +364,8 @@ impl StPi {
                 self.encode_observation(obs),
                 self.llm.embed(text.instruction_ids),
                 self.prompts.blocks(batch),
-                self.llm.embed(text.caption_ids.reshape([batch, prompts * caption])),
+                self.llm
+                    .embed(text.caption_ids.reshape([batch, prompts * caption])),
             ],
             1,
         );
@@ -391,15 +413,19 @@ impl StPi {
         };
         let caption_hidden = pick(predictors);
         let vocab = self.llm.config.vocab_size.unwrap_or(0);
-        let caption_logits = self.llm.logits(caption_hidden).reshape([batch, k, c, vocab]);
-        let spatial = self
-            .heads
-            .spatial
-            .forward(pick((0..k).map(|p| layout.spatial_index(p) as i64).collect()));
+        let caption_logits = self
+            .llm
+            .logits(caption_hidden)
+            .reshape([batch, k, c, vocab]);
+        let spatial = self.heads.spatial.forward(pick(
+            (0..k).map(|p| layout.spatial_index(p) as i64).collect(),
+        ));
         let temporal = self
             .heads
             .temporal
-            .forward(pick((0..k).map(|p| layout.temporal_index(p) as i64).collect()))
+            .forward(pick(
+                (0..k).map(|p| layout.temporal_index(p) as i64).collect(),
+            ))
             .reshape([batch, k]);
         PlanReadout {
             caption_logits,
@@ -427,7 +453,8 @@ impl StPi {
                 (0..horizon as i64).map(move |h| after + h)
             })
             .collect();
-        let positions = Tensor::<2, Int>::from_data(TensorData::new(start, [batch, horizon]), &device);
+        let positions =
+            Tensor::<2, Int>::from_data(TensorData::new(start, [batch, horizon]), &device);
         let openpi_time: Vec<f32> = tau.iter().map(|t| 1.0 - t).collect();
         let cond = self.action_io.time_conditioning(&openpi_time, &device);
         let suffix = self.action_io.action_in_proj.forward(noisy);
@@ -438,7 +465,8 @@ impl StPi {
             .passes()
             .iter()
             .map(|generator| {
-                let visible = generator.visibility(&layout, &plan.prefix_valid, batch, horizon, &device);
+                let visible =
+                    generator.visibility(&layout, &plan.prefix_valid, batch, horizon, &device);
                 let mut out = joint_forward(
                     vec![ExpertTokens {
                         decoder: &self.expert,
@@ -449,7 +477,10 @@ impl StPi {
                     visible,
                     Some(&plan.cache),
                 );
-                self.action_io.action_out_proj.forward(out.hidden.remove(0)).neg()
+                self.action_io
+                    .action_out_proj
+                    .forward(out.hidden.remove(0))
+                    .neg()
             })
             .collect();
         match <[Tensor<3>; 2]>::try_from(velocities) {

@@ -8,7 +8,10 @@ use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
-use stpi_losses::{LossTerms, LossWeights, caption_cross_entropy, flow_matching_loss, flow_pair, spatial_l1, temporal_l1, weighted_total};
+use stpi_losses::{
+    LossTerms, LossWeights, caption_cross_entropy, flow_matching_loss, flow_pair, spatial_l1,
+    temporal_l1, weighted_total,
+};
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
 
@@ -32,9 +35,15 @@ fn fixed_batch(config: &StPiConfig, device: &Device) -> Fixed {
     let uniform = Distribution::Uniform(-1.0, 1.0);
     let vocab = config.llm.vocab_size.unwrap() as i64;
     let (k, c) = (s.prompts, s.caption_tokens);
-    let caption_ids: Vec<i64> = (0..(BATCH * k * c) as i64).map(|i| (i * 13 + 5) % vocab).collect();
-    let captions = Tensor::<1, Int>::from_data(TensorData::new(caption_ids, [BATCH * k * c]), device).reshape([BATCH, k, c]);
-    let times: Vec<f32> = (0..BATCH).flat_map(|_| (0..s.frames).map(|i| -0.4 * (s.frames - 1 - i) as f32)).collect();
+    let caption_ids: Vec<i64> = (0..(BATCH * k * c) as i64)
+        .map(|i| (i * 13 + 5) % vocab)
+        .collect();
+    let captions =
+        Tensor::<1, Int>::from_data(TensorData::new(caption_ids, [BATCH * k * c]), device)
+            .reshape([BATCH, k, c]);
+    let times: Vec<f32> = (0..BATCH)
+        .flat_map(|_| (0..s.frames).map(|i| -0.4 * (s.frames - 1 - i) as f32))
+        .collect();
     let layout = config.layout();
     Fixed {
         obs: Observations {
@@ -43,9 +52,12 @@ fn fixed_batch(config: &StPiConfig, device: &Device) -> Fixed {
             timestamps: Tensor::from_data(TensorData::new(times, [BATCH, s.frames]), device),
         },
         text: TextInputs {
-            instruction_ids: Tensor::<1, Int>::arange(0..(BATCH * s.instruction_tokens) as i64, device)
-                .reshape([BATCH, s.instruction_tokens])
-                .remainder_scalar(vocab),
+            instruction_ids: Tensor::<1, Int>::arange(
+                0..(BATCH * s.instruction_tokens) as i64,
+                device,
+            )
+            .reshape([BATCH, s.instruction_tokens])
+            .remainder_scalar(vocab),
             caption_ids: captions.clone(),
             prefix_valid: vec![true; BATCH * layout.prefix_len()],
             caption_valid: vec![true; BATCH * k * c],
@@ -76,13 +88,31 @@ fn losses(m: &StPi, f: &Fixed, tau: &[f32], noise: Tensor<3>) -> [Tensor<1>; 4] 
         f.caption_valid.clone().reshape([b, k * c]),
     )
     .unwrap();
-    let all = |shape: Vec<usize>| Tensor::<1, Int>::ones([shape.iter().product::<usize>()], &device).bool();
-    let spatial = spatial_l1(readout.spatial, f.spatial.clone(), all(vec![b, k, 6]).reshape([b, k, 6])).unwrap();
-    let temporal = temporal_l1(readout.temporal, f.temporal.clone(), all(vec![b, k]).reshape([b, k])).unwrap();
+    let all = |shape: Vec<usize>| {
+        Tensor::<1, Int>::ones([shape.iter().product::<usize>()], &device).bool()
+    };
+    let spatial = spatial_l1(
+        readout.spatial,
+        f.spatial.clone(),
+        all(vec![b, k, 6]).reshape([b, k, 6]),
+    )
+    .unwrap();
+    let temporal = temporal_l1(
+        readout.temporal,
+        f.temporal.clone(),
+        all(vec![b, k]).reshape([b, k]),
+    )
+    .unwrap();
     let pair = flow_pair(f.actions.clone(), noise, Tensor::from_floats(tau, &device)).unwrap();
     let v = m.velocity(&plan, pair.noisy_actions, tau);
     let [_, h, a] = v.dims();
-    let flow = flow_matching_loss(v, pair.velocity, all(vec![b, h]).reshape([b, h]), all(vec![a])).unwrap();
+    let flow = flow_matching_loss(
+        v,
+        pair.velocity,
+        all(vec![b, h]).reshape([b, h]),
+        all(vec![a]),
+    )
+    .unwrap();
     [lm, spatial, temporal, flow]
 }
 
@@ -111,7 +141,11 @@ impl ModuleMapper for Randomise {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
         // Perturb rather than replace: W_F keeps its identity, adaRMS gates open a little.
-        let noise = Tensor::random(tensor.shape(), Distribution::Normal(0.0, 0.02), &tensor.device());
+        let noise = Tensor::random(
+            tensor.shape(),
+            Distribution::Normal(0.0, 0.02),
+            &tensor.device(),
+        );
         // Detached, so that every parameter is a leaf of the autodiff graph.
         Param::from_mapped_value(id, (tensor + noise).detach().require_grad(), mapper)
     }
@@ -125,7 +159,11 @@ fn a_tiny_st_pi_overfits_fixed_samples() {
     let mut model = config.init(&device).map(&mut Randomise);
     let fixed = fixed_batch(&config, &device);
     let weights = LossWeights::default();
-    let mut optim = AdamWConfig::new().with_beta_2(0.95).with_epsilon(1e-8).with_weight_decay(0.0).init();
+    let mut optim = AdamWConfig::new()
+        .with_beta_2(0.95)
+        .with_epsilon(1e-8)
+        .with_weight_decay(0.0)
+        .init();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let shape = [BATCH, config.shape.horizon, config.action_dim];
 
@@ -140,7 +178,10 @@ fn a_tiny_st_pi_overfits_fixed_samples() {
         };
         let plan = valid.plan(&fixed.obs, text);
         let sampled = sample_actions(&valid, &plan, 10, 99);
-        (sampled - fixed.actions.clone()).abs().mean().into_scalar::<f32>()
+        (sampled - fixed.actions.clone())
+            .abs()
+            .mean()
+            .into_scalar::<f32>()
     };
     let error_before = sample_error(&model);
 
@@ -168,7 +209,16 @@ fn a_tiny_st_pi_overfits_fixed_samples() {
     }
     println!("sampled |A − A*|: {error_before:.4} → {error_after:.4}");
     for i in 0..4 {
-        assert!(after[i] <= 0.1 * before[i], "{} fell only from {} to {}", names[i], before[i], after[i]);
+        assert!(
+            after[i] <= 0.1 * before[i],
+            "{} fell only from {} to {}",
+            names[i],
+            before[i],
+            after[i]
+        );
     }
-    assert!(error_after < 0.5 * error_before, "sampled actions did not approach the target");
+    assert!(
+        error_after < 0.5 * error_before,
+        "sampled actions did not approach the target"
+    );
 }

@@ -53,9 +53,13 @@ fn dinov2_large_with_registers_at_224() {
 #[test]
 fn pi05_base_is_paligemma_plus_expert_plus_action_io() {
     let config = Pi05Config::pi05_base();
-    config.validate().expect("the published π0.5 sizes are consistent");
+    config
+        .validate()
+        .expect("the published π0.5 sizes are consistent");
     let model = config.init(&Device::default());
-    let expert = GemmaConfig::gemma_300m_expert().init(&Device::default()).num_params();
+    let expert = GemmaConfig::gemma_300m_expert()
+        .init(&Device::default())
+        .num_params();
     let projector = 1152 * 2048 + 2048;
     let action_io = (32 * 1024 + 1024) + (1024 * 32 + 32) + 2 * (1024 * 1024 + 1024);
     assert_eq!(

@@ -49,7 +49,12 @@ fn int_input<const D: usize>(file: &Checkpoint, key: &str, device: &Device) -> T
 }
 
 /// The fixture's `input.position_ids`, or HF's default 0..seq for every row.
-fn positions_or_arange(file: &Checkpoint, batch: usize, seq: usize, device: &Device) -> Tensor<2, Int> {
+fn positions_or_arange(
+    file: &Checkpoint,
+    batch: usize,
+    seq: usize,
+    device: &Device,
+) -> Tensor<2, Int> {
     if file.get("input.position_ids").is_some() {
         return int_input(file, "input.position_ids", device);
     }
@@ -65,8 +70,11 @@ fn max_abs_diff<const D: usize>(ours: Tensor<D>, reference: Tensor<D>) -> f32 {
 
 /// Loads `param.*` of the fixture into `module` through `layout`, insisting on a complete import.
 fn load<M: burn::module::Module>(module: M, path: &Path, layout: Layout, scope: &str) -> M {
-    let params = Checkpoint::open(path).expect("fixture opens").subtree("param.");
-    let (module, report) = import_into(module, &params, layout, scope).unwrap_or_else(|e| panic!("{e}"));
+    let params = Checkpoint::open(path)
+        .expect("fixture opens")
+        .subtree("param.");
+    let (module, report) =
+        import_into(module, &params, layout, scope).unwrap_or_else(|e| panic!("{e}"));
     if let Err(e) = report.strict() {
         panic!("{}: {e}", path.display());
     }
@@ -76,10 +84,16 @@ fn load<M: burn::module::Module>(module: M, path: &Path, layout: Layout, scope: 
 fn run_case(path: &Path, device: &Device) -> (String, f32) {
     let file = Checkpoint::open(path).unwrap_or_else(|e| panic!("{e}"));
     let meta = file.metadata();
-    let kind = meta.get("kind").unwrap_or_else(|| panic!("{}: no `kind` metadata", path.display()));
-    let config: serde_json::Value = serde_json::from_str(&meta["config"]).expect("config metadata is JSON");
+    let kind = meta
+        .get("kind")
+        .unwrap_or_else(|| panic!("{}: no `kind` metadata", path.display()));
+    let config: serde_json::Value =
+        serde_json::from_str(&meta["config"]).expect("config metadata is JSON");
     let source = path.display().to_string();
-    let label = format!("{} ({kind})", path.file_stem().unwrap_or_default().to_string_lossy());
+    let label = format!(
+        "{} ({kind})",
+        path.file_stem().unwrap_or_default().to_string_lossy()
+    );
     let err = match kind.as_str() {
         "gemma" => {
             let cfg = GemmaConfig::from_hf(&config, &source).expect("gemma config");
@@ -108,7 +122,9 @@ fn run_case(path: &Path, device: &Device) -> (String, f32) {
             let pixels = float_input::<4>(&file, "input.pixel_values", device);
             let (ids, shape) = file.read_i64("input.input_ids").expect("input_ids");
             let (batch, seq) = (shape[0], shape[1]);
-            let (types, _) = file.read_i64("input.token_type_ids").expect("token_type_ids");
+            let (types, _) = file
+                .read_i64("input.token_type_ids")
+                .expect("token_type_ids");
             let positions = positions_or_arange(&file, batch, seq, device);
             let logits = model
                 .forward_hf(&cfg, pixels, &ids, &types, positions)
@@ -134,5 +150,8 @@ fn every_fixture_matches_hf_transformers() {
             failures.push(label);
         }
     }
-    assert!(failures.is_empty(), "parity above {TOLERANCE}: {failures:?}");
+    assert!(
+        failures.is_empty(),
+        "parity above {TOLERANCE}: {failures:?}"
+    );
 }

@@ -16,7 +16,11 @@ struct Randomise;
 impl ModuleMapper for Randomise {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
-        let noise = Tensor::random(tensor.shape(), Distribution::Normal(0.0, 0.3), &tensor.device());
+        let noise = Tensor::random(
+            tensor.shape(),
+            Distribution::Normal(0.0, 0.3),
+            &tensor.device(),
+        );
         Param::from_mapped_value(id, noise, mapper)
     }
 }
@@ -33,13 +37,19 @@ fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
     let frames = config.observation.frames(s.frames);
     let size = config.vision.image_size;
     let pixels = || {
-        Tensor::<5>::random([BATCH, frames * s.views, 3, size, size], Distribution::Uniform(-1.0, 1.0), device)
+        Tensor::<5>::random(
+            [BATCH, frames * s.views, 3, size, size],
+            Distribution::Uniform(-1.0, 1.0),
+            device,
+        )
     };
     let times: Vec<f32> = (0..BATCH)
         .flat_map(|_| (0..frames).map(|i| -0.5 * (frames - 1 - i) as f32))
         .collect();
     let vocab = config.llm.vocab_size.unwrap() as i64;
-    let ids = |n: usize, salt: i64| -> Vec<i64> { (0..n as i64).map(|i| (i * 7 + salt) % vocab).collect() };
+    let ids = |n: usize, salt: i64| -> Vec<i64> {
+        (0..n as i64).map(|i| (i * 7 + salt) % vocab).collect()
+    };
     let layout = config.layout();
     let mut prefix_valid = vec![true; BATCH * layout.prefix_len()];
     prefix_valid[layout.prefix_len() - 1] = false; // one padded instruction slot in sample 0
@@ -52,9 +62,21 @@ fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
             timestamps: Tensor::from_data(TensorData::new(times, [BATCH, frames]), device),
         },
         TextInputs {
-            instruction_ids: Tensor::from_data(TensorData::new(ids(BATCH * s.instruction_tokens, 3), [BATCH, s.instruction_tokens]), device),
-            caption_ids: Tensor::<1, Int>::from_data(TensorData::new(ids(BATCH * s.prompts * s.caption_tokens, 11), [BATCH * s.prompts * s.caption_tokens]), device)
-                .reshape([BATCH, s.prompts, s.caption_tokens]),
+            instruction_ids: Tensor::from_data(
+                TensorData::new(
+                    ids(BATCH * s.instruction_tokens, 3),
+                    [BATCH, s.instruction_tokens],
+                ),
+                device,
+            ),
+            caption_ids: Tensor::<1, Int>::from_data(
+                TensorData::new(
+                    ids(BATCH * s.prompts * s.caption_tokens, 11),
+                    [BATCH * s.prompts * s.caption_tokens],
+                ),
+                device,
+            )
+            .reshape([BATCH, s.prompts, s.caption_tokens]),
             prefix_valid,
             caption_valid,
         },
@@ -103,8 +125,18 @@ fn fusion_at_initialisation_passes_f_v_through_exactly() {
     let (obs, _) = inputs(&config, &device);
     let f_4d = model.encode_observation(&obs);
     let [b, n, c, h, w] = obs.siglip_pixels.dims();
-    let f_v = model.vision_proj.forward(model.vision.forward(obs.siglip_pixels.reshape([b * n, c, h, w])));
-    assert_eq!(f_4d.into_data(), f_v.reshape([b, n * config.grid().pow(2), config.llm.width]).into_data());
+    let f_v = model
+        .vision_proj
+        .forward(
+            model
+                .vision
+                .forward(obs.siglip_pixels.reshape([b * n, c, h, w])),
+        );
+    assert_eq!(
+        f_4d.into_data(),
+        f_v.reshape([b, n * config.grid().pow(2), config.llm.width])
+            .into_data()
+    );
 }
 
 #[test]
@@ -122,8 +154,16 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
     let b = changed.plan(&obs, clone_text(&text)).hidden;
     let (s0, l0) = block(0);
     let (s1, l1) = block(1);
-    assert_eq!(rows(&a, s0, l0), rows(&b, s0, l0), "block 1 must not see block 2 under causal");
-    assert_eq!(rows(&a, 0, layout.prefix_len()), rows(&b, 0, layout.prefix_len()), "the prefix sees no prompt");
+    assert_eq!(
+        rows(&a, s0, l0),
+        rows(&b, s0, l0),
+        "block 1 must not see block 2 under causal"
+    );
+    assert_eq!(
+        rows(&a, 0, layout.prefix_len()),
+        rows(&b, 0, layout.prefix_len()),
+        "the prefix sees no prompt"
+    );
     assert!(differs(&rows(&a, s1, l1), &rows(&b, s1, l1)));
 
     for (mode, sees) in [(PromptMask::Bidirectional, true), (PromptMask::None, false)] {
@@ -132,7 +172,11 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
         let a = m.plan(&obs, clone_text(&text)).hidden;
         m.prompts.semantic = perturb(&m.prompts.semantic, 1, 0);
         let b = m.plan(&obs, clone_text(&text)).hidden;
-        assert_eq!(differs(&rows(&a, s0, l0), &rows(&b, s0, l0)), sees, "{mode:?}");
+        assert_eq!(
+            differs(&rows(&a, s0, l0), &rows(&b, s0, l0)),
+            sees,
+            "{mode:?}"
+        );
     }
 }
 
@@ -147,17 +191,36 @@ fn captions_are_seen_only_by_later_tokens_of_their_own_caption() {
     let mut other = clone_text(&text);
     // Change caption 1's second token.
     let c = config.shape.caption_tokens;
-    let mut ids: Vec<i64> = other.caption_ids.to_data().convert::<i64>().try_to_vec().unwrap();
+    let mut ids: Vec<i64> = other
+        .caption_ids
+        .to_data()
+        .convert::<i64>()
+        .try_to_vec()
+        .unwrap();
     ids[1] = (ids[1] + 5) % config.llm.vocab_size.unwrap() as i64;
-    other.caption_ids = Tensor::<1, Int>::from_data(TensorData::new(ids, [BATCH * config.shape.prompts * c]), &device)
-        .reshape([BATCH, config.shape.prompts, c]);
+    other.caption_ids = Tensor::<1, Int>::from_data(
+        TensorData::new(ids, [BATCH * config.shape.prompts * c]),
+        &device,
+    )
+    .reshape([BATCH, config.shape.prompts, c]);
     let b = m.plan(&obs, other).hidden;
     let before = layout.caption_index(0, 1);
-    assert_eq!(rows(&a, 0, before), rows(&b, 0, before), "nothing before the token sees it");
+    assert_eq!(
+        rows(&a, 0, before),
+        rows(&b, 0, before),
+        "nothing before the token sees it"
+    );
     let next = layout.caption_index(0, 2);
-    assert!(differs(&rows(&a, next, 1), &rows(&b, next, 1)), "a later token of the caption sees it");
+    assert!(
+        differs(&rows(&a, next, 1), &rows(&b, next, 1)),
+        "a later token of the caption sees it"
+    );
     let second = layout.caption_index(1, 0);
-    assert_eq!(rows(&a, second, c), rows(&b, second, c), "another caption does not see it");
+    assert_eq!(
+        rows(&a, second, c),
+        rows(&b, second, c),
+        "another caption does not see it"
+    );
 }
 
 #[test]
@@ -165,12 +228,22 @@ fn generators_read_only_their_own_prompt_token() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let (obs, text) = inputs(&config, &device);
-    let noisy = Tensor::<3>::random([BATCH, config.shape.horizon, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let noisy = Tensor::<3>::random(
+        [BATCH, config.shape.horizon, config.action_dim],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let tau = [0.3, 0.8];
-    for (generators, hidden_from) in [(Generators::Spatial, "temporal"), (Generators::Temporal, "spatial")] {
+    for (generators, hidden_from) in [
+        (Generators::Spatial, "temporal"),
+        (Generators::Temporal, "spatial"),
+    ] {
         let mut m = model(&config, &device);
         m.config.generators = generators;
-        let v = |m: &StPi| m.velocity(&m.plan(&obs, clone_text(&text)), noisy.clone(), &tau).into_data();
+        let v = |m: &StPi| {
+            m.velocity(&m.plan(&obs, clone_text(&text)), noisy.clone(), &tau)
+                .into_data()
+        };
         let a = v(&m);
         let mut hidden = m.clone();
         let mut seen = m.clone();
@@ -181,8 +254,15 @@ fn generators_read_only_their_own_prompt_token() {
             hidden.prompts.spatial = perturb(&hidden.prompts.spatial, 0, 0);
             seen.prompts.temporal = perturb(&seen.prompts.temporal, 0, 0);
         }
-        assert_eq!(a, v(&hidden), "{generators:?} must not read the {hidden_from} prompt token");
-        assert!(differs(&a, &v(&seen)), "{generators:?} reads its own prompt token");
+        assert_eq!(
+            a,
+            v(&hidden),
+            "{generators:?} must not read the {hidden_from} prompt token"
+        );
+        assert!(
+            differs(&a, &v(&seen)),
+            "{generators:?} reads its own prompt token"
+        );
     }
 }
 
@@ -192,15 +272,30 @@ fn the_temporal_generator_is_causal_over_action_steps() {
     let config = StPiConfig::tiny();
     let (obs, text) = inputs(&config, &device);
     let h = config.shape.horizon;
-    let noisy = Tensor::<3>::random([BATCH, h, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let noisy = Tensor::<3>::random(
+        [BATCH, h, config.action_dim],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let mut later = noisy.clone();
-    later = later.clone().slice_assign([0..BATCH, h - 1..h, 0..config.action_dim], Tensor::ones([BATCH, 1, config.action_dim], &device) * 4.0);
-    for (generators, earlier_unchanged) in [(Generators::Temporal, true), (Generators::Spatial, false)] {
+    later = later.clone().slice_assign(
+        [0..BATCH, h - 1..h, 0..config.action_dim],
+        Tensor::ones([BATCH, 1, config.action_dim], &device) * 4.0,
+    );
+    for (generators, earlier_unchanged) in
+        [(Generators::Temporal, true), (Generators::Spatial, false)]
+    {
         let mut m = model(&config, &device);
         m.config.generators = generators;
         let plan = m.plan(&obs, clone_text(&text));
-        let a = m.velocity(&plan, noisy.clone(), &[0.5, 0.5]).narrow(1, 0, h - 1).into_data();
-        let b = m.velocity(&plan, later.clone(), &[0.5, 0.5]).narrow(1, 0, h - 1).into_data();
+        let a = m
+            .velocity(&plan, noisy.clone(), &[0.5, 0.5])
+            .narrow(1, 0, h - 1)
+            .into_data();
+        let b = m
+            .velocity(&plan, later.clone(), &[0.5, 0.5])
+            .narrow(1, 0, h - 1)
+            .into_data();
         assert_eq!(a == b, earlier_unchanged, "{generators:?}");
     }
 }
@@ -212,15 +307,29 @@ fn every_parameter_has_exactly_one_group_and_paper_counts_match() {
         // Lazy parameters: the paper-scale model is counted from shapes, never allocated.
         let model = config.init(&device);
         let (table, orphans) = parameter_table(&model);
-        assert!(orphans.is_empty(), "parameters outside every group: {orphans:?}");
-        assert_eq!(table.iter().map(|(_, n)| n).sum::<usize>(), model.num_params());
+        assert!(
+            orphans.is_empty(),
+            "parameters outside every group: {orphans:?}"
+        );
+        assert_eq!(
+            table.iter().map(|(_, n)| n).sum::<usize>(),
+            model.num_params()
+        );
     }
     let (table, _) = parameter_table(&StPiConfig::paper().init(&device));
     let count = |g: Group| table.iter().find(|(x, _)| *x == g).unwrap().1;
     assert_eq!(count(Group::Vision), 412_442_352);
     assert_eq!(count(Group::Llm), 2_508_531_712);
-    assert_eq!(count(Group::GeometryEncoder), 304_371_712, "DINOv2-L/14 + 4 registers with its 518-pixel table");
-    assert_eq!(count(Group::LlmLora), 0, "no adapters until LoRA is applied");
+    assert_eq!(
+        count(Group::GeometryEncoder),
+        304_371_712,
+        "DINOv2-L/14 + 4 registers with its 518-pixel table"
+    );
+    assert_eq!(
+        count(Group::LlmLora),
+        0,
+        "no adapters until LoRA is applied"
+    );
     assert_eq!(ALL_GROUPS.len(), 15);
 }
 
@@ -282,7 +391,10 @@ fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
     }
     for group in stage1 {
         assert!(
-            check.seen.iter().any(|(p, nz)| *nz && Group::of(p) == Some(group)),
+            check
+                .seen
+                .iter()
+                .any(|(p, nz)| *nz && Group::of(p) == Some(group)),
             "trainable {group} received no gradient"
         );
     }
@@ -303,15 +415,22 @@ fn an_euler_step_from_tau_equals_openpis_step_from_one_minus_tau() {
     let (obs, text) = inputs(&config, &device);
     let plan = m.plan(&obs, text);
     let h = config.shape.horizon;
-    let x = Tensor::<3>::random([BATCH, h, config.action_dim], Distribution::Normal(0.0, 1.0), &device);
+    let x = Tensor::<3>::random(
+        [BATCH, h, config.action_dim],
+        Distribution::Normal(0.0, 1.0),
+        &device,
+    );
     let (tau, steps) = (0.3f32, 10.0);
     let ours = x.clone() + m.velocity(&plan, x.clone(), &[tau; BATCH]) / steps;
 
     let layout = config.layout();
     let t = 1.0 - tau;
     let cond = m.action_io.time_conditioning(&[t; BATCH], &device);
-    let after = |b: usize| plan.attention.host_positions[b * layout.len() + layout.spatial_index(0)] + 1;
-    let positions: Vec<i64> = (0..BATCH).flat_map(|b| (0..h as i64).map(move |i| after(b) + i)).collect();
+    let after =
+        |b: usize| plan.attention.host_positions[b * layout.len() + layout.spatial_index(0)] + 1;
+    let positions: Vec<i64> = (0..BATCH)
+        .flat_map(|b| (0..h as i64).map(move |i| after(b) + i))
+        .collect();
     let out = joint_forward(
         vec![ExpertTokens {
             decoder: &m.expert,

@@ -32,7 +32,12 @@ pub struct Timing {
 
 /// Forward + backward of `case` on `device` (made autodiff here), `warmup` untimed steps then
 /// `iters` timed ones. Each step builds its inputs outside the timed region.
-pub fn gemma_forward_backward(case: &GemmaCase, device: &Device, warmup: usize, iters: usize) -> Timing {
+pub fn gemma_forward_backward(
+    case: &GemmaCase,
+    device: &Device,
+    warmup: usize,
+    iters: usize,
+) -> Timing {
     let device = device.clone().autodiff();
     let config = GemmaConfig {
         width: case.width,
@@ -53,7 +58,11 @@ pub fn gemma_forward_backward(case: &GemmaCase, device: &Device, warmup: usize, 
 
     let mut times = Vec::with_capacity(iters);
     for step in 0..warmup + iters {
-        let x = Tensor::<3>::random([case.batch, case.seq, case.width], Distribution::Normal(0.0, 1.0), &device);
+        let x = Tensor::<3>::random(
+            [case.batch, case.seq, case.width],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
         device.sync().expect("device sync");
         let start = Instant::now();
         let hidden = model.forward_embeddings(x, visible.clone(), positions.clone(), None);

@@ -64,7 +64,9 @@ impl TrainConfig {
             message: e.to_string(),
         })?;
         toml::from_str(&text).map_err(|e| {
-            let line = e.span().map_or(0, |span| text[..span.start].matches('\n').count() + 1);
+            let line = e
+                .span()
+                .map_or(0, |span| text[..span.start].matches('\n').count() + 1);
             ConfigError::Parse {
                 path: path.to_path_buf(),
                 line,
@@ -84,7 +86,9 @@ impl TrainConfig {
         if let Some(cli) = cli {
             let asked = Stage::parse(cli).map_err(|e| field(format!("--stage: {e}")))?;
             if asked != stage {
-                return Err(field(format!("the config is for stage {stage}, but --stage asks for {asked}")));
+                return Err(field(format!(
+                    "the config is for stage {stage}, but --stage asks for {asked}"
+                )));
             }
         }
         Ok(stage)

@@ -32,12 +32,13 @@ fn config_error(path: &Path, message: impl Into<String>) -> ConvertError {
 }
 
 /// A model built for one layout and filled from its checkpoint.
+/// Boxed: the modules are large structs of parameter handles.
 pub enum Imported {
-    PaliGemma(PaliGemma),
-    Pi05(Pi05),
-    Dinov2(Dinov2),
-    Gemma(Gemma),
-    Siglip(Siglip),
+    PaliGemma(Box<PaliGemma>),
+    Pi05(Box<Pi05>),
+    Dinov2(Box<Dinov2>),
+    Gemma(Box<Gemma>),
+    Siglip(Box<Siglip>),
 }
 
 /// Where each layout's module sits among ST-π's parameter groups (SPEC §3.1).
@@ -72,16 +73,25 @@ fn read_model_config<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, C
 /// Sizes of a LeRobot π0.5 `config.json`: named variants, padded action width, image size.
 fn pi05_from_lerobot(json: &serde_json::Value, path: &Path) -> Result<Pi05Config, ConvertError> {
     let text = |field: &str| {
-        json.get(field)
-            .and_then(|v| v.as_str())
-            .ok_or_else(|| config_error(path, format!("field `{field}`: missing; expected a variant name")))
+        json.get(field).and_then(|v| v.as_str()).ok_or_else(|| {
+            config_error(
+                path,
+                format!("field `{field}`: missing; expected a variant name"),
+            )
+        })
     };
     let mut config = Pi05Config::pi05_base();
     if text("paligemma_variant")? != "gemma_2b" {
-        return Err(config_error(path, "field `paligemma_variant`: only `gemma_2b` is published"));
+        return Err(config_error(
+            path,
+            "field `paligemma_variant`: only `gemma_2b` is published",
+        ));
     }
     if text("action_expert_variant")? != "gemma_300m" {
-        return Err(config_error(path, "field `action_expert_variant`: only `gemma_300m` is published"));
+        return Err(config_error(
+            path,
+            "field `action_expert_variant`: only `gemma_300m` is published",
+        ));
     }
     if let Some(dim) = json.get("max_action_dim").and_then(|v| v.as_u64()) {
         config.action_dim = dim as usize;
@@ -120,7 +130,7 @@ pub fn import(
                 }
             };
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
-            (Imported::PaliGemma(model), report)
+            (Imported::PaliGemma(Box::new(model)), report)
         }
         Layout::Pi05 => {
             let config: Pi05Config = match model_config {
@@ -132,7 +142,7 @@ pub fn import(
             };
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
-            (Imported::Pi05(model), report)
+            (Imported::Pi05(Box::new(model)), report)
         }
         Layout::Dinov2 | Layout::Vggt => {
             let config: Dinov2Config = match (model_config, layout) {
@@ -144,9 +154,12 @@ pub fn import(
                 // VGGT's config names only the input size; its encoder is DINOv2-L/14 + 4 registers.
                 (None, _) => {
                     let (json, path) = published()?;
-                    let size = json.get("img_size").and_then(|v| v.as_u64()).ok_or_else(|| {
-                        config_error(&path, "field `img_size`: missing; expected an integer")
-                    })?;
+                    let size = json
+                        .get("img_size")
+                        .and_then(|v| v.as_u64())
+                        .ok_or_else(|| {
+                            config_error(&path, "field `img_size`: missing; expected an integer")
+                        })?;
                     Dinov2Config {
                         image_size: size as usize,
                         ..Dinov2Config::vitl14_reg4_224()
@@ -154,7 +167,7 @@ pub fn import(
                 }
             };
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
-            (Imported::Dinov2(model), report)
+            (Imported::Dinov2(Box::new(model)), report)
         }
         Layout::Gemma => {
             let config: GemmaConfig = match model_config {
@@ -165,7 +178,7 @@ pub fn import(
                 }
             };
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
-            (Imported::Gemma(model), report)
+            (Imported::Gemma(Box::new(model)), report)
         }
         Layout::Siglip => {
             let config: SiglipConfig = match model_config {
@@ -176,7 +189,7 @@ pub fn import(
                 }
             };
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
-            (Imported::Siglip(model), report)
+            (Imported::Siglip(Box::new(model)), report)
         }
         Layout::Native => {
             return Err(config_error(
@@ -209,11 +222,11 @@ impl Imported {
             .into(),
         );
         match self {
-            Imported::PaliGemma(m) => save_safetensors(m, path, scope(layout), metadata),
-            Imported::Pi05(m) => save_safetensors(m, path, scope(layout), metadata),
-            Imported::Dinov2(m) => save_safetensors(m, path, scope(layout), metadata),
-            Imported::Gemma(m) => save_safetensors(m, path, scope(layout), metadata),
-            Imported::Siglip(m) => save_safetensors(m, path, scope(layout), metadata),
+            Imported::PaliGemma(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
+            Imported::Pi05(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
+            Imported::Dinov2(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
+            Imported::Gemma(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
+            Imported::Siglip(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
         }
     }
 
@@ -221,9 +234,18 @@ impl Imported {
     pub fn smoke_forward(&self, device: &Device) -> (String, f64) {
         let start = Instant::now();
         let batch = 1;
-        let pixels = |size: usize| Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(-1.0, 1.0), device);
+        let pixels = |size: usize| {
+            Tensor::<4>::random(
+                [batch, 3, size, size],
+                Distribution::Uniform(-1.0, 1.0),
+                device,
+            )
+        };
         let described = match self {
-            Imported::Siglip(m) => format!("last_hidden_state {:?}", m.forward(pixels(m.config.image_size)).dims()),
+            Imported::Siglip(m) => format!(
+                "last_hidden_state {:?}",
+                m.forward(pixels(m.config.image_size)).dims()
+            ),
             Imported::Dinov2(m) => format!("last_hidden_state {:?}", m.forward(pixels(224)).dims()),
             Imported::Gemma(m) => {
                 let ids = Tensor::<2, Int>::zeros([batch, 8], device);
@@ -237,20 +259,32 @@ impl Imported {
                 let x = Tensor::cat(vec![image, text], 1);
                 let seq = x.dims()[1];
                 let positions = Tensor::<1, Int>::arange(0..seq as i64, device).unsqueeze::<2>();
-                let hidden = m.llm.forward_embeddings(x, causal_visibility(batch, seq, device), positions, None);
+                let hidden = m.llm.forward_embeddings(
+                    x,
+                    causal_visibility(batch, seq, device),
+                    positions,
+                    None,
+                );
                 format!("logits {:?}", m.llm.logits(hidden).dims())
             }
             Imported::Pi05(m) => {
                 let horizon = 4;
-                let image = m.vision_proj.forward(m.vision.forward(pixels(m.vision.config.image_size)));
+                let image = m
+                    .vision_proj
+                    .forward(m.vision.forward(pixels(m.vision.config.image_size)));
                 let prefix_len = image.dims()[1];
                 let action_dim = m.action_io.action_in_proj.weight.dims()[0];
-                let noisy = Tensor::<3>::random([batch, horizon, action_dim], Distribution::Normal(0.0, 1.0), device);
+                let noisy = Tensor::<3>::random(
+                    [batch, horizon, action_dim],
+                    Distribution::Normal(0.0, 1.0),
+                    device,
+                );
                 let suffix = m.action_io.action_in_proj.forward(noisy);
                 let cond = m.action_io.time_conditioning(&[0.5], device);
                 let seq = prefix_len + horizon;
                 let positions = |from: usize, len: usize| {
-                    Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device).unsqueeze::<2>()
+                    Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device)
+                        .unsqueeze::<2>()
                 };
                 let visible = prefix_lm_visibility(batch, prefix_len, seq, device);
                 let out = joint_forward(
@@ -286,7 +320,12 @@ impl Imported {
 
 /// π0.5's attention pattern: prefix tokens see the whole prefix, suffix tokens see everything.
 /// Returns [batch, seq, seq].
-fn prefix_lm_visibility(batch: usize, prefix_len: usize, seq: usize, device: &Device) -> Tensor<3, Bool> {
+fn prefix_lm_visibility(
+    batch: usize,
+    prefix_len: usize,
+    seq: usize,
+    device: &Device,
+) -> Tensor<3, Bool> {
     let row = |q: usize| (0..seq).map(move |k| q >= prefix_len || k < prefix_len);
     let visible: Vec<bool> = (0..batch).flat_map(|_| (0..seq).flat_map(row)).collect();
     Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), device)

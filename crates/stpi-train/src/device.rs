@@ -23,7 +23,9 @@ impl FromStr for DeviceChoice {
             "cuda" => Ok(Self::Cuda(0)),
             _ => match s.strip_prefix("cuda:").map(str::parse) {
                 Some(Ok(index)) => Ok(Self::Cuda(index)),
-                _ => Err(format!("unknown device `{s}`; expected flex, cuda:N or wgpu")),
+                _ => Err(format!(
+                    "unknown device `{s}`; expected flex, cuda:N or wgpu"
+                )),
             },
         }
     }
@@ -37,11 +39,15 @@ impl DeviceChoice {
             #[cfg(feature = "cuda")]
             Self::Cuda(index) => Ok(Device::cuda(*index)),
             #[cfg(not(feature = "cuda"))]
-            Self::Cuda(_) => Err("this binary was built without CUDA; rebuild with `--features cuda`".into()),
+            Self::Cuda(_) => {
+                Err("this binary was built without CUDA; rebuild with `--features cuda`".into())
+            }
             #[cfg(feature = "wgpu")]
             Self::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
             #[cfg(not(feature = "wgpu"))]
-            Self::Wgpu => Err("this binary was built without wgpu; rebuild with `--features wgpu`".into()),
+            Self::Wgpu => {
+                Err("this binary was built without wgpu; rebuild with `--features wgpu`".into())
+            }
         }
     }
 }
@@ -55,6 +61,11 @@ mod tests {
         assert_eq!("flex".parse(), Ok(DeviceChoice::Flex));
         assert_eq!("cuda:3".parse(), Ok(DeviceChoice::Cuda(3)));
         assert_eq!("wgpu".parse(), Ok(DeviceChoice::Wgpu));
-        assert!("cuda:x".parse::<DeviceChoice>().unwrap_err().contains("cuda:N"));
+        assert!(
+            "cuda:x"
+                .parse::<DeviceChoice>()
+                .unwrap_err()
+                .contains("cuda:N")
+        );
     }
 }

@@ -25,14 +25,22 @@ impl Stage {
             "2" | "2a" => Ok(Stage::BehaviourPlanning),
             "2b" => Ok(Stage::TemporalPlanning),
             "3" => Ok(Stage::RoboticFineTuning),
-            other => Err(format!("unknown stage `{other}`; expected 1, 2, 2a, 2b or 3")),
+            other => Err(format!(
+                "unknown stage `{other}`; expected 1, 2, 2a, 2b or 3"
+            )),
         }
     }
 
     pub fn trainable(self) -> &'static [Group] {
         use Group::*;
         match self {
-            Stage::RepresentationAlignment => &[GeometryAdapter, Fusion, TimeEncoder, PromptsSpatial, HeadsSpatial],
+            Stage::RepresentationAlignment => &[
+                GeometryAdapter,
+                Fusion,
+                TimeEncoder,
+                PromptsSpatial,
+                HeadsSpatial,
+            ],
             Stage::BehaviourPlanning => &[LlmLora, PromptsSemantic, PromptsSpatial, HeadsSpatial],
             Stage::TemporalPlanning => &[
                 LlmLora,

@@ -14,7 +14,9 @@ use stpi_train::convert::{Imported, import};
 const TOLERANCE: f32 = 1e-4;
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/checkpoints").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures/checkpoints")
+        .join(name)
 }
 
 fn float<const D: usize>(file: &Checkpoint, key: &str, device: &Device) -> Tensor<D> {
@@ -30,7 +32,8 @@ fn max_abs_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
 fn strict_import(layout: Layout, dir: &str, model_config: Option<&str>) -> Imported {
     let device = Device::default();
     let config = model_config.map(|c| fixture(dir).join(c));
-    let (model, report) = import(layout, &fixture(dir), config.as_deref(), &device).unwrap_or_else(|e| panic!("{e}"));
+    let (model, report) =
+        import(layout, &fixture(dir), config.as_deref(), &device).unwrap_or_else(|e| panic!("{e}"));
     println!("{layout}: {report}");
     report.strict().unwrap_or_else(|e| panic!("{layout}: {e}"));
     model
@@ -42,8 +45,10 @@ fn sharded_bf16_paligemma_reproduces_hf_logits() {
         panic!("paligemma layout builds a PaliGemma");
     };
     let device = Device::default();
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(fixture("paligemma").join("config.json")).unwrap()).unwrap();
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixture("paligemma").join("config.json")).unwrap(),
+    )
+    .unwrap();
     let config = PaliGemmaConfig::from_hf(&json, "config.json").unwrap();
     let expected = Checkpoint::open(&fixture("paligemma").join("expected.safetensors")).unwrap();
     let (ids, shape) = expected.read_i64("input.input_ids").unwrap();
@@ -51,7 +56,13 @@ fn sharded_bf16_paligemma_reproduces_hf_logits() {
     let (positions, _) = expected.read_i64("input.position_ids").unwrap();
     let positions = Tensor::<2, Int>::from_data(TensorData::new(positions, shape.clone()), &device);
     let logits = model
-        .forward_hf(&config, float(&expected, "input.pixel_values", &device), &ids, &types, positions)
+        .forward_hf(
+            &config,
+            float(&expected, "input.pixel_values", &device),
+            &ids,
+            &types,
+            positions,
+        )
         .unwrap();
     let err = max_abs_diff(logits, float(&expected, "output.logits", &device));
     println!("paligemma (bf16, sharded) max |Δ| = {err:.3e}");
@@ -89,27 +100,40 @@ fn export_then_native_import_round_trips_bit_exactly() {
     let dir = tempdir();
     let out = dir.join("model.safetensors");
     model.save(Layout::Pi05, &out).unwrap();
-    let Imported::Pi05(original) = model else { unreachable!() };
+    let Imported::Pi05(original) = model else {
+        unreachable!()
+    };
 
-    let config: stpi_model::pi05::Pi05Config =
-        serde_json::from_str(&std::fs::read_to_string(fixture("pi05").join("stpi_model.json")).unwrap()).unwrap();
+    let config: stpi_model::pi05::Pi05Config = serde_json::from_str(
+        &std::fs::read_to_string(fixture("pi05").join("stpi_model.json")).unwrap(),
+    )
+    .unwrap();
     let fresh = config.init(&Device::default());
-    let (reloaded, report) = import_into(fresh, &Checkpoint::open(&out).unwrap(), Layout::Native, "").unwrap();
+    let (reloaded, report) =
+        import_into(fresh, &Checkpoint::open(&out).unwrap(), Layout::Native, "").unwrap();
     report.strict().unwrap();
-    let a = stpi_model::import::export::collect_parameters(&original, "");
+    let a = stpi_model::import::export::collect_parameters(original.as_ref(), "");
     let b = stpi_model::import::export::collect_parameters(&reloaded, "");
     assert_eq!(a, b);
 }
 
 fn tempdir() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("stpi-convert-test-{}-{:?}", std::process::id(), std::thread::current().id()));
+    let dir = std::env::temp_dir().join(format!(
+        "stpi-convert-test-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
 
 fn convert(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_stpi-convert")).args(args).output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-convert"))
+        .args(args)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
     (out.status.success(), text)
 }
 
@@ -117,18 +141,41 @@ fn convert(args: &[&str]) -> (bool, String) {
 fn cli_imports_with_a_forward_pass_and_refuses_bad_input() {
     let pi05 = fixture("pi05");
     let config = pi05.join("stpi_model.json");
-    let (ok, text) = convert(&["import", "--layout", "pi05", pi05.to_str().unwrap(), "--model-config", config.to_str().unwrap(), "--forward"]);
+    let (ok, text) = convert(&[
+        "import",
+        "--layout",
+        "pi05",
+        pi05.to_str().unwrap(),
+        "--model-config",
+        config.to_str().unwrap(),
+        "--forward",
+    ]);
     assert!(ok, "{text}");
-    assert!(text.contains("0 missing, 0 unexpected") && text.contains("forward:"), "{text}");
+    assert!(
+        text.contains("0 missing, 0 unexpected") && text.contains("forward:"),
+        "{text}"
+    );
 
     // A checkpoint whose shapes do not fit the model: named key, expected and found shapes.
     let vggt = fixture("vggt");
     let (ok, text) = convert(&["import", "--layout", "vggt", vggt.to_str().unwrap()]);
     assert!(!ok);
-    assert!(text.contains("aggregator.patch_embed.cls_token") && text.contains("[1, 1, 32]") && text.contains("[1, 1, 1024]"), "{text}");
+    assert!(
+        text.contains("aggregator.patch_embed.cls_token")
+            && text.contains("[1, 1, 32]")
+            && text.contains("[1, 1, 1024]"),
+        "{text}"
+    );
 
     // The wrong layout for a checkpoint: every key is unexpected and the import fails.
-    let (ok, text) = convert(&["import", "--layout", "dinov2", vggt.to_str().unwrap(), "--model-config", vggt.join("stpi_model.json").to_str().unwrap()]);
+    let (ok, text) = convert(&[
+        "import",
+        "--layout",
+        "dinov2",
+        vggt.to_str().unwrap(),
+        "--model-config",
+        vggt.join("stpi_model.json").to_str().unwrap(),
+    ]);
     assert!(!ok && text.contains("unexpected"), "{text}");
 
     // A truncated file and a missing one.
@@ -137,7 +184,10 @@ fn cli_imports_with_a_forward_pass_and_refuses_bad_input() {
     let bytes = std::fs::read(fixture("dinov2").join("model.safetensors")).unwrap();
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     let (ok, text) = convert(&["inspect", truncated.to_str().unwrap()]);
-    assert!(!ok && text.contains("not a valid safetensors file") && text.contains("model.safetensors"), "{text}");
+    assert!(
+        !ok && text.contains("not a valid safetensors file") && text.contains("model.safetensors"),
+        "{text}"
+    );
     let (ok, text) = convert(&["inspect", dir.join("absent.safetensors").to_str().unwrap()]);
     assert!(!ok && text.contains("absent.safetensors"), "{text}");
 

@@ -21,6 +21,14 @@ pub struct StoredTensor {
     pub shape: Vec<usize>,
 }
 
+/// A tensor's stored bytes, borrowed from the memory map.
+struct RawTensor<'a> {
+    bytes: &'a [u8],
+    dtype: Dtype,
+    shape: Vec<usize>,
+    path: &'a Path,
+}
+
 pub struct Checkpoint {
     paths: Vec<PathBuf>,
     maps: Vec<Mmap>,
@@ -69,12 +77,14 @@ impl Checkpoint {
         let map = unsafe { Mmap::map(&file) }.map_err(|e| ModelError::io(&path, e))?;
         let index = self.maps.len();
         {
-            let (_, header) = SafeTensors::read_metadata(&map).map_err(|e| ModelError::Safetensors {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
+            let (_, header) =
+                SafeTensors::read_metadata(&map).map_err(|e| ModelError::Safetensors {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })?;
             if let Some(meta) = header.metadata() {
-                self.metadata.extend(meta.iter().map(|(k, v)| (k.clone(), v.clone())));
+                self.metadata
+                    .extend(meta.iter().map(|(k, v)| (k.clone(), v.clone())));
             }
             let st = SafeTensors::deserialize(&map).map_err(|e| ModelError::Safetensors {
                 path: path.clone(),
@@ -128,7 +138,7 @@ impl Checkpoint {
     }
 
     /// Raw little-endian bytes of a tensor with its dtype and shape.
-    fn view(&self, key: &str) -> Result<(&[u8], Dtype, Vec<usize>, &Path), ModelError> {
+    fn view(&self, key: &str) -> Result<RawTensor<'_>, ModelError> {
         let stored = self
             .tensors
             .get(key)
@@ -140,16 +150,28 @@ impl Checkpoint {
                 message: e.to_string(),
             }
         })?;
-        let view = st.tensor(&stored.stored_key).map_err(|e| ModelError::Safetensors {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-        Ok((view.data(), view.dtype(), view.shape().to_vec(), path))
+        let view = st
+            .tensor(&stored.stored_key)
+            .map_err(|e| ModelError::Safetensors {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+        Ok(RawTensor {
+            bytes: view.data(),
+            dtype: view.dtype(),
+            shape: view.shape().to_vec(),
+            path,
+        })
     }
 
     /// The tensor's values widened to f32, row-major, with its stored shape.
     pub fn read_f32(&self, key: &str) -> Result<(Vec<f32>, Vec<usize>), ModelError> {
-        let (bytes, dtype, shape, path) = self.view(key)?;
+        let RawTensor {
+            bytes,
+            dtype,
+            shape,
+            path,
+        } = self.view(key)?;
         let values = match dtype {
             Dtype::F32 => bytes
                 .chunks_exact(4)
@@ -165,7 +187,9 @@ impl Checkpoint {
                 .collect(),
             Dtype::F64 => bytes
                 .chunks_exact(8)
-                .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
+                .map(|b| {
+                    f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32
+                })
                 .collect(),
             other => {
                 return Err(ModelError::Dtype {
@@ -181,7 +205,12 @@ impl Checkpoint {
 
     /// An integer tensor (token ids, positions) as i64.
     pub fn read_i64(&self, key: &str) -> Result<(Vec<i64>, Vec<usize>), ModelError> {
-        let (bytes, dtype, shape, path) = self.view(key)?;
+        let RawTensor {
+            bytes,
+            dtype,
+            shape,
+            path,
+        } = self.view(key)?;
         let values = match dtype {
             Dtype::I64 => bytes
                 .chunks_exact(8)
@@ -207,17 +236,25 @@ impl Checkpoint {
 /// The distinct shard files named by an index, in first-mention order.
 fn shard_files(index: &Path) -> Result<Vec<PathBuf>, ModelError> {
     let text = std::fs::read_to_string(index).map_err(|e| ModelError::io(index, e))?;
-    let json: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| ModelError::io(index, format!("invalid JSON: {e}")))?;
+    let json: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| ModelError::io(index, format!("invalid JSON: {e}")))?;
     let map = json
         .get("weight_map")
         .and_then(|m| m.as_object())
-        .ok_or_else(|| ModelError::io(index, "field `weight_map`: missing; expected an object of key → shard file"))?;
+        .ok_or_else(|| {
+            ModelError::io(
+                index,
+                "field `weight_map`: missing; expected an object of key → shard file",
+            )
+        })?;
     let dir = index.parent().unwrap_or(Path::new("."));
     let mut files: Vec<PathBuf> = Vec::new();
     for (key, file) in map {
         let name = file.as_str().ok_or_else(|| {
-            ModelError::io(index, format!("field `weight_map.{key}`: expected a file name string"))
+            ModelError::io(
+                index,
+                format!("field `weight_map.{key}`: expected a file name string"),
+            )
         })?;
         let path = dir.join(name);
         if !files.contains(&path) {

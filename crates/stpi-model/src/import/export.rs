@@ -15,7 +15,10 @@ use crate::error::ModelError;
 
 /// Every float parameter of `module` by `prefix` + path, as little-endian f32 bytes with its
 /// shape.
-pub fn collect_parameters<M: Module>(module: &M, prefix: &str) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
+pub fn collect_parameters<M: Module>(
+    module: &M,
+    prefix: &str,
+) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
     let mut collector = Collector {
         prefix: prefix.to_string(),
         path: Vec::new(),
@@ -73,8 +76,10 @@ impl ModuleVisitor for Collector {
             .try_into_vec::<f32>()
             .expect("converted to f32 above");
         let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.tensors
-            .insert(format!("{}{}", self.prefix, self.path.join(".")), (shape, data));
+        self.tensors.insert(
+            format!("{}{}", self.prefix, self.path.join(".")),
+            (shape, data),
+        );
     }
 }
 

@@ -173,7 +173,9 @@ fn route_pi05(key: &str) -> Route {
         &[
             (
                 "paligemma_with_expert.gemma_expert.lm_head.",
-                Ignore("the action expert's LM head is never used (its output goes to action_out_proj)"),
+                Ignore(
+                    "the action expert's LM head is never used (its output goes to action_out_proj)",
+                ),
             ),
             (
                 "paligemma_with_expert.gemma_expert.model.embed_tokens.",
@@ -284,8 +286,14 @@ mod tests {
     fn paligemma_hub_and_state_dict_names_meet() {
         let hub = "language_model.model.layers.3.self_attn.q_proj.weight";
         let sd = "model.language_model.layers.3.self_attn.q_proj.weight";
-        assert_eq!(single(Layout::PaliGemma.route(hub)), "llm.layers.3.self_attn.q_proj.weight");
-        assert_eq!(single(Layout::PaliGemma.route(sd)), "llm.layers.3.self_attn.q_proj.weight");
+        assert_eq!(
+            single(Layout::PaliGemma.route(hub)),
+            "llm.layers.3.self_attn.q_proj.weight"
+        );
+        assert_eq!(
+            single(Layout::PaliGemma.route(sd)),
+            "llm.layers.3.self_attn.q_proj.weight"
+        );
         let Route::Import(head) = Layout::PaliGemma.route("lm_head.weight") else {
             panic!("a tied LM head can stand in for the embedding");
         };
@@ -295,7 +303,8 @@ mod tests {
 
     #[test]
     fn vggt_fused_qkv_splits_into_three_row_blocks() {
-        let Route::Import(targets) = Layout::Vggt.route("aggregator.patch_embed.blocks.7.attn.qkv.bias")
+        let Route::Import(targets) =
+            Layout::Vggt.route("aggregator.patch_embed.blocks.7.attn.qkv.bias")
         else {
             panic!("qkv must import");
         };
@@ -317,8 +326,14 @@ mod tests {
                 ),
             ]
         );
-        assert!(matches!(Layout::Vggt.route("camera_head.trunk.0.weight"), Route::Ignore(_)));
-        assert_eq!(Layout::Vggt.route("aggregator.patch_embed.blocks.x.norm1.weight"), Route::Unknown);
+        assert!(matches!(
+            Layout::Vggt.route("camera_head.trunk.0.weight"),
+            Route::Ignore(_)
+        ));
+        assert_eq!(
+            Layout::Vggt.route("aggregator.patch_embed.blocks.x.norm1.weight"),
+            Route::Unknown
+        );
     }
 
     #[test]

@@ -91,7 +91,9 @@ pub fn import_into<M: Module>(
                 } in targets
                 {
                     let Some(local) = path.strip_prefix(scope) else {
-                        report.ignored.push((key.to_string(), "outside the module being loaded"));
+                        report
+                            .ignored
+                            .push((key.to_string(), "outside the module being loaded"));
                         continue;
                     };
                     let source = Source {
@@ -134,7 +136,9 @@ pub fn import_into<M: Module>(
     report.loaded = filler.used.iter().cloned().collect();
     for (local, source) in &plan {
         if !filler.used.contains(local) {
-            report.unexpected.push(format!("{} (→ {scope}{local})", source.key));
+            report
+                .unexpected
+                .push(format!("{} (→ {scope}{local})", source.key));
         }
     }
     Ok((module, report))

@@ -19,5 +19,6 @@ pub use loader::{ImportReport, import_into};
 /// PyTorch stores a linear map's weight as [out, in], Burn's `Linear` as [in, out]; import and
 /// export transpose exactly these parameters.
 fn is_linear_weight(containers: &[String], path: &[String]) -> bool {
-    containers.last().is_some_and(|c| c == "Struct:Linear") && path.last().is_some_and(|p| p == "weight")
+    containers.last().is_some_and(|c| c == "Struct:Linear")
+        && path.last().is_some_and(|p| p == "weight")
 }

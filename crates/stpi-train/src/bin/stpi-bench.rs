@@ -70,7 +70,9 @@ fn main() {
             iters,
         } => {
             if iters == 0 || kv_heads == 0 || heads % kv_heads != 0 || head_dim % 2 != 0 {
-                eprintln!("error: need --iters ≥ 1, --kv-heads dividing --heads, and an even --head-dim");
+                eprintln!(
+                    "error: need --iters ≥ 1, --kv-heads dividing --heads, and an even --head-dim"
+                );
                 std::process::exit(2);
             }
             let case = GemmaCase {

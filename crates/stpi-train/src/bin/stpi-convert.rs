@@ -88,12 +88,14 @@ fn run(cli: Cli) -> Result<(), String> {
             device,
         } => {
             let device = device.device()?;
-            let (model, report) =
-                import(layout, &checkpoint, model_config.as_deref(), &device).map_err(|e| e.to_string())?;
+            let (model, report) = import(layout, &checkpoint, model_config.as_deref(), &device)
+                .map_err(|e| e.to_string())?;
             print!("{}: {report}", checkpoint.display());
             println!("{} parameters", model.num_params());
             if !allow_partial {
-                report.strict().map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+                report
+                    .strict()
+                    .map_err(|e| format!("{}: {e}", checkpoint.display()))?;
             }
             if let Some(output) = output {
                 model.save(layout, &output).map_err(|e| e.to_string())?;

@@ -42,19 +42,27 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), String> {
     let config = TrainConfig::load(&cli.config).map_err(|e| e.to_string())?;
-    let stage = config.stage(&cli.config, cli.stage.as_deref()).map_err(|e| e.to_string())?;
+    let stage = config
+        .stage(&cli.config, cli.stage.as_deref())
+        .map_err(|e| e.to_string())?;
     let model_config = config.model(&cli.config).map_err(|e| e.to_string())?;
     if !cli.dry_run {
-        return Err("only --dry-run is available in this version: the training loop is not built yet".into());
+        return Err(
+            "only --dry-run is available in this version: the training loop is not built yet"
+                .into(),
+        );
     }
     println!("# {} — stage {stage}", cli.config.display());
-    println!("{}", toml::to_string_pretty(&model_config).map_err(|e| e.to_string())?);
+    println!(
+        "{}",
+        toml::to_string_pretty(&model_config).map_err(|e| e.to_string())?
+    );
 
     // Parameters are lazy: building the model reads no weights and allocates none.
     let model = model_config.init(&Device::default());
     let (table, _) = parameter_table(&model);
     let trainable = stage.trainable();
-    println!("{:<18} {:>15}  {}", "group", "parameters", "stage");
+    println!("{:<18} {:>15}  stage", "group", "parameters");
     let mut totals = [0usize; 2];
     for (group, count) in table {
         let is_trainable = trainable.contains(&group);
@@ -76,7 +84,7 @@ fn thousands(n: usize) -> String {
     let digits = n.to_string();
     let mut out = String::new();
     for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);
