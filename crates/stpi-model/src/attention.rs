@@ -1,10 +1,13 @@
-//! Scaled dot-product attention with grouped key/value heads and an explicit boolean mask.
+//! Scaled dot-product attention: grouped key/value heads under an explicit boolean mask for the
+//! decoders, and unmasked multi-head self-attention for the vision towers.
 //!
 //! Burn's `attention` op fills masked scores with −∞, so a query row with no visible key (a
 //! padding token) becomes NaN and poisons every gradient through `0 · NaN`. Here masked scores
 //! get the most negative finite f32 instead, as openpi and HF do: such a row degrades to a
 //! uniform average that the losses then ignore.
 
+use burn::tensor::module::attention;
+use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData, activation::softmax};
 
 /// Fill value for hidden scores: finite, so an all-hidden row stays finite.
@@ -69,4 +72,21 @@ pub fn prefix_lm_visibility(
         }
     }
     Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), device)
+}
+
+/// Multi-head self-attention over all tokens (no mask), scores scaled by head_dim^−½, as both
+/// HF SigLIP and DINOv2 compute it.
+///
+/// q, k, v: [batch, seq, heads · head_dim] → [batch, seq, heads · head_dim]
+pub(crate) fn self_attention(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, heads: usize) -> Tensor<3> {
+    let [batch, seq, width] = q.dims();
+    let head_dim = width / heads;
+    let split = |t: Tensor<3>| t.reshape([batch, seq, heads, head_dim]).swap_dims(1, 2); // [b, h, s, d]
+    let options = AttentionModuleOptions {
+        scale: Some((head_dim as f64).powf(-0.5)),
+        ..Default::default()
+    };
+    attention(split(q), split(k), split(v), None, None, options)
+        .swap_dims(1, 2) // [b, s, h, d]
+        .reshape([batch, seq, width])
 }

@@ -13,11 +13,12 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::attention::self_attention;
 use crate::error::ModelError;
-use crate::hf_config::{optional_f64, optional_usize, usize_field};
+use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::interpolate::bicubic_antialiased;
 use crate::layer_norm::LayerNorm;
-use crate::siglip::{check_vit_sizes, require_value, self_attention};
+use crate::siglip::check_vit_sizes;
 
 /// Sizes of a DINOv2-with-registers ViT.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

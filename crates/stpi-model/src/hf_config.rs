@@ -50,3 +50,23 @@ pub fn object<'a>(json: &'a Value, field: &str, source: &str) -> Result<&'a Valu
         .filter(|v| v.is_object())
         .ok_or_else(|| field_error(source, field, "missing; expected an object"))
 }
+
+/// Fails unless `json[field]` is absent (HF's default applies) or equals `supported`: the one
+/// variant of an HF option this crate implements.
+pub(crate) fn require_value(
+    json: &Value,
+    field: &str,
+    supported: impl Into<Value>,
+    source: &str,
+) -> Result<(), ModelError> {
+    let supported = supported.into();
+    match json.get(field) {
+        None | Some(Value::Null) => Ok(()),
+        Some(found) if *found == supported => Ok(()),
+        Some(found) => Err(ModelError::HfConfig {
+            source_name: source.to_string(),
+            field: field.to_string(),
+            message: format!("only {supported} is supported, found {found}"),
+        }),
+    }
+}

@@ -8,14 +8,13 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::activation::gelu_approximate;
-use burn::tensor::module::attention;
-use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::attention::self_attention;
 use crate::error::ModelError;
-use crate::hf_config::{optional_f64, optional_usize, usize_field};
+use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::layer_norm::LayerNorm;
 
 /// Sizes of a SigLIP vision tower.
@@ -142,26 +141,6 @@ impl SiglipConfig {
     }
 }
 
-/// Fails unless `json[field]` is absent (HF's default applies) or equals `supported`: the one
-/// variant of an HF option this crate implements.
-pub(crate) fn require_value(
-    json: &Value,
-    field: &str,
-    supported: impl Into<Value>,
-    source: &str,
-) -> Result<(), ModelError> {
-    let supported = supported.into();
-    match json.get(field) {
-        None | Some(Value::Null) => Ok(()),
-        Some(found) if *found == supported => Ok(()),
-        Some(found) => Err(ModelError::HfConfig {
-            source_name: source.to_string(),
-            field: field.to_string(),
-            message: format!("only {supported} is supported, found {found}"),
-        }),
-    }
-}
-
 /// The size checks SigLIP and DINOv2 share.
 pub(crate) fn check_vit_sizes(
     width: usize,
@@ -182,23 +161,6 @@ pub(crate) fn check_vit_sizes(
         return bad("patch_size", "non-zero and at most image_size");
     }
     Ok(())
-}
-
-/// Multi-head self-attention over all tokens (no mask), scores scaled by head_dim^−½, as both
-/// HF SigLIP and DINOv2 compute it.
-///
-/// q, k, v: [batch, seq, heads · head_dim] → [batch, seq, heads · head_dim]
-pub(crate) fn self_attention(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, heads: usize) -> Tensor<3> {
-    let [batch, seq, width] = q.dims();
-    let head_dim = width / heads;
-    let split = |t: Tensor<3>| t.reshape([batch, seq, heads, head_dim]).swap_dims(1, 2); // [b, h, s, d]
-    let options = AttentionModuleOptions {
-        scale: Some((head_dim as f64).powf(-0.5)),
-        ..Default::default()
-    };
-    attention(split(q), split(k), split(v), None, None, options)
-        .swap_dims(1, 2) // [b, s, h, d]
-        .reshape([batch, seq, width])
 }
 
 #[derive(Module, Debug)]
