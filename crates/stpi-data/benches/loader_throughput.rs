@@ -1,0 +1,80 @@
+//! Samples per second of the full loader — decode, window, preprocess, batch — on the fixture
+//! datasets at W = 4, V = 2, 224², plus a single-thread breakdown of where the time goes.
+//! Run: `cargo bench -p stpi-data` (release profile; the dev profile decodes AV1 far slower).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use stpi_data::config::DataConfig;
+use stpi_data::image_io::frames_rgb;
+use stpi_data::loader::{Cursor, Loader, LoaderConfig};
+use stpi_data::preprocess::resize_with_pad;
+use stpi_data::{DataError, Location};
+
+fn main() -> Result<(), DataError> {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets/fixtures.toml");
+    let mut config = DataConfig::read(&path)?;
+    config.sample.window = 4;
+    config.loader = LoaderConfig {
+        batch_size: 8,
+        workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
+        prefetch: 8,
+        views: 2,
+        image_size: 224,
+        ..config.loader
+    };
+
+    // Single-thread breakdown over every sample of every source once.
+    let mixture = config.open_sources(&path)?;
+    let (mut targets, mut decode, mut resize, mut n) = (0.0, 0.0, 0.0, 0usize);
+    for (source, _) in &mixture.sources {
+        for i in 0..source.len() {
+            let t0 = Instant::now();
+            let (sample, episode) = source.sample(i, &config.sample)?;
+            let t1 = Instant::now();
+            let mut images = Vec::new();
+            for view in episode.views.iter().take(config.loader.views) {
+                let at = Location::at(&episode.source);
+                images.extend(frames_rgb(&view.frames, &at, &sample.window_frames)?);
+            }
+            let t2 = Instant::now();
+            for img in &images {
+                std::hint::black_box(resize_with_pad(img, config.loader.image_size));
+            }
+            let t3 = Instant::now();
+            targets += (t1 - t0).as_secs_f64();
+            decode += (t2 - t1).as_secs_f64();
+            resize += (t3 - t2).as_secs_f64();
+            n += 1;
+        }
+    }
+    println!("single thread, {n} samples (W = 4, V = 2, 224²), per sample:");
+    println!("  targets   {:8.3} ms", 1e3 * targets / n as f64);
+    println!("  decode    {:8.3} ms", 1e3 * decode / n as f64);
+    println!("  resize    {:8.3} ms", 1e3 * resize / n as f64);
+
+    // The full loader with its worker threads.
+    let workers = config.loader.workers;
+    let mut loader = Loader::start(
+        config.open_sources(&path)?,
+        config.sample.clone(),
+        config.loader.clone(),
+        Cursor::default(),
+    )?;
+    let warmup = 4;
+    for _ in 0..warmup {
+        loader.next_batch()?;
+    }
+    let batches = 40;
+    let t0 = Instant::now();
+    let mut samples = 0;
+    for _ in 0..batches {
+        samples += loader.next_batch()?.samples.len();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    println!(
+        "loader, {workers} workers, batch 8: {:.1} samples/s ({samples} samples in {secs:.2} s)",
+        samples as f64 / secs
+    );
+    Ok(())
+}

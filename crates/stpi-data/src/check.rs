@@ -1,0 +1,296 @@
+//! `stpi-data check`: validates every episode of a dataset — frame counts, feature shapes,
+//! non-finite values, sidecar ranges and overlaps, decodable media — and collects every
+//! problem instead of stopping at the first.
+
+use std::path::{Path, PathBuf};
+
+use indicatif::ProgressBar;
+
+use crate::config::SourceConfig;
+use crate::error::{DataError, Location, Result};
+use crate::image_io::{decode_depth_u16, frames_rgb};
+use crate::lerobot::LeRobotDataset;
+use crate::lerobot::info::Info;
+use crate::rlds::RldsDataset;
+use crate::sample::sample_frames;
+use crate::scannet::ScanNetDataset;
+use crate::sidecar::SubtaskSidecar;
+use crate::source::EpisodeReader;
+
+#[derive(Debug, Default)]
+pub struct Report {
+    pub dataset: PathBuf,
+    pub kind: &'static str,
+    pub episodes: usize,
+    pub frames: usize,
+    pub samples: usize,
+    pub problems: Vec<DataError>,
+    /// Facts worth knowing that are not errors (skipped frames, unused descriptions).
+    pub notes: Vec<String>,
+}
+
+/// Guesses how to read `path` for `check` without a config: LeRobot if it has
+/// `meta/info.json`, RLDS if it holds `*.tfrecord*` shards, ScanNet if it has `scans/`.
+/// LeRobot roles are guessed from feature names and shapes; a config names them exactly.
+pub fn detect(path: &Path) -> Result<SourceConfig> {
+    if path.join("meta/info.json").exists() {
+        let (info, _) = Info::read(&path.join("meta/info.json"))?;
+        return Ok(SourceConfig::Lerobot {
+            path: path.to_path_buf(),
+            weight: 1.0,
+            sidecar: None,
+            features: guess_lerobot_roles(&info),
+        });
+    }
+    let has_shards = std::fs::read_dir(path).is_ok_and(|entries| {
+        entries
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().contains(".tfrecord"))
+    });
+    if has_shards || path.to_string_lossy().contains(".tfrecord") {
+        return Ok(SourceConfig::Rlds {
+            path: path.to_path_buf(),
+            weight: 1.0,
+            sidecar: None,
+            features: Default::default(),
+        });
+    }
+    if path.join("scans").is_dir() {
+        let descriptions = std::fs::read_dir(path)
+            .map_err(|e| DataError::io(Location::at(path), e))?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .filter(|n| n.starts_with("ScanRefer") && n.ends_with(".json"))
+            .min()
+            .unwrap_or_else(|| "ScanRefer_filtered.json".into());
+        return Ok(SourceConfig::Scannet {
+            path: path.to_path_buf(),
+            weight: 1.0,
+            layout: crate::scannet::ScanNetConfig {
+                descriptions: descriptions.into(),
+                ..Default::default()
+            },
+        });
+    }
+    Err(DataError::invalid(
+        Location::at(path),
+        "a LeRobot dataset (meta/info.json), RLDS shards (*.tfrecord*) or a ScanNet root (scans/)",
+        "none of them",
+    ))
+}
+
+fn guess_lerobot_roles(info: &Info) -> crate::lerobot::LeRobotConfig {
+    let defaults = crate::lerobot::LeRobotConfig::default();
+    let find = |default: &str, len: usize, hints: &[&str]| {
+        if info.features.contains_key(default) {
+            return default.to_string();
+        }
+        info.features
+            .iter()
+            .find(|(k, f)| {
+                f.len() == len
+                    && f.dtype.starts_with("float")
+                    && hints.iter().any(|h| k.contains(h))
+            })
+            .map_or(default.to_string(), |(k, _)| k.clone())
+    };
+    crate::lerobot::LeRobotConfig {
+        ee_pose: find(&defaults.ee_pose, 6, &["ee_pose", "cartesian", "eef"]),
+        gripper: find(&defaults.gripper, 1, &["gripper"]),
+        views: info
+            .features
+            .iter()
+            .filter(|(_, f)| f.is_visual())
+            .map(|(k, _)| k.clone())
+            .collect(),
+    }
+}
+
+/// Checks one source. Opening problems end the check early (there is nothing to iterate);
+/// everything after that is collected.
+pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
+    let mut report = Report {
+        dataset: source.path().to_path_buf(),
+        ..Default::default()
+    };
+    match source {
+        SourceConfig::Lerobot {
+            path,
+            sidecar,
+            features,
+            ..
+        } => {
+            report.kind = "LeRobot";
+            match LeRobotDataset::open(path, features.clone()) {
+                Ok(ds) => {
+                    let shapes: Vec<Option<(u32, u32)>> = ds
+                        .config
+                        .views
+                        .iter()
+                        .map(|v| match ds.info.features[v.as_str()].shape.as_slice() {
+                            [h, w, _] => Some((*w as u32, *h as u32)),
+                            _ => None,
+                        })
+                        .collect();
+                    let sidecar = sidecar
+                        .clone()
+                        .unwrap_or_else(|| path.join("meta/subtasks.jsonl"));
+                    check_episodes(
+                        &EpisodeReader::LeRobot(ds),
+                        &sidecar,
+                        &shapes,
+                        progress,
+                        &mut report,
+                    );
+                }
+                Err(e) => report.problems.push(e),
+            }
+        }
+        SourceConfig::Rlds {
+            path,
+            sidecar,
+            features,
+            ..
+        } => {
+            report.kind = "DROID RLDS";
+            match RldsDataset::open(path, features.clone()) {
+                Ok(ds) => {
+                    let refs = ds.records().collect();
+                    let root = if path.is_dir() {
+                        path.clone()
+                    } else {
+                        path.parent().unwrap_or(Path::new(".")).to_path_buf()
+                    };
+                    let sidecar = sidecar
+                        .clone()
+                        .unwrap_or_else(|| root.join("meta/subtasks.jsonl"));
+                    let shapes = vec![None; ds.config.views.len()];
+                    check_episodes(
+                        &EpisodeReader::Rlds(ds, refs),
+                        &sidecar,
+                        &shapes,
+                        progress,
+                        &mut report,
+                    );
+                }
+                Err(e) => report.problems.push(e),
+            }
+        }
+        SourceConfig::Scannet { path, layout, .. } => {
+            report.kind = "ScanNet + ScanRefer";
+            match ScanNetDataset::open(path, layout.clone()) {
+                Ok(ds) => check_scannet(&ds, progress, &mut report),
+                Err(e) => report.problems.push(e),
+            }
+        }
+    }
+    progress.finish_and_clear();
+    report
+}
+
+fn check_episodes(
+    reader: &EpisodeReader,
+    sidecar_path: &Path,
+    shapes: &[Option<(u32, u32)>],
+    progress: &ProgressBar,
+    report: &mut Report,
+) {
+    let sidecar = match SubtaskSidecar::read_all(sidecar_path) {
+        Ok((sidecar, problems)) => {
+            report.problems.extend(problems);
+            Some(sidecar)
+        }
+        Err(e) => {
+            report.notes.push(format!(
+                "no sub-task sidecar ({e}); no samples can be built"
+            ));
+            None
+        }
+    };
+    progress.set_length(reader.count() as u64);
+    for pos in 0..reader.count() {
+        progress.inc(1);
+        let episode = match reader.read_unvalidated(pos) {
+            Ok(e) => e,
+            Err(e) => {
+                report.problems.push(e);
+                continue;
+            }
+        };
+        report.episodes += 1;
+        report.frames += episode.len();
+        report.problems.extend(episode.validate());
+        if let Some(sidecar) = &sidecar {
+            report
+                .problems
+                .extend(sidecar.check_episode(&episode.key, episode.len()));
+            let subtasks = sidecar.get(&episode.key).unwrap_or_default();
+            report.samples += sample_frames(subtasks)
+                .filter(|&f| f < episode.len())
+                .count();
+        }
+        let all: Vec<usize> = (0..episode.len()).collect();
+        for (view, shape) in episode.views.iter().zip(shapes) {
+            let at = Location::at(&episode.source)
+                .episode(episode.key.clone())
+                .field(view.name.clone());
+            match frames_rgb(&view.frames, &at, &all) {
+                Ok(frames) => {
+                    let wrong = frames
+                        .iter()
+                        .enumerate()
+                        .find(|(_, f)| shape.is_some_and(|s| s != (f.width, f.height)));
+                    if let (Some((i, f)), Some((w, h))) = (wrong, shape) {
+                        report.problems.push(DataError::invalid(
+                            at.clone().frame(i),
+                            format!("{w}×{h} pixels (the feature's shape)"),
+                            format!("{}×{}", f.width, f.height),
+                        ));
+                    }
+                }
+                Err(e) => report.problems.push(e),
+            }
+        }
+    }
+}
+
+fn check_scannet(ds: &ScanNetDataset, progress: &ProgressBar, report: &mut Report) {
+    progress.set_length(ds.scenes.len() as u64);
+    for scene in ds.scenes.values() {
+        progress.inc(1);
+        report.episodes += 1;
+        report.frames += scene.frames.len();
+        if !scene.skipped_frames.is_empty() {
+            report.notes.push(format!(
+                "{}: {} frame(s) skipped for non-finite poses: {:?}",
+                scene.id,
+                scene.skipped_frames.len(),
+                scene.skipped_frames
+            ));
+        }
+        let episode = scene.episode(ds.config.fps, "");
+        let all: Vec<usize> = (0..episode.len()).collect();
+        if let Err(e) = frames_rgb(
+            &episode.views[0].frames,
+            &Location::at(&scene.scan_dir),
+            &all,
+        ) {
+            report.problems.push(e);
+        }
+        for frame in &scene.frames {
+            let decoded = crate::error::read_file(&frame.depth)
+                .and_then(|b| decode_depth_u16(&Location::at(&frame.depth), &b, 1000.0));
+            if let Err(e) = decoded {
+                report.problems.push(e);
+            }
+        }
+    }
+    report.samples = ds.samples.len();
+    for &d in &ds.unused_descriptions {
+        let desc = &ds.descriptions[d];
+        report.notes.push(format!(
+            "description {d} ({} object {} {:?}) has no sample: no box (wall/floor/ceiling or no vertices) or no frame sees it",
+            desc.scene_id, desc.object_id, desc.object_name
+        ));
+    }
+}

@@ -1,0 +1,184 @@
+//! The data section of a run: sample shape, loader settings and the sources mixed by weight,
+//! read from TOML. Source paths are relative to the config file.
+//!
+//! ```toml
+//! [sample]          # SPEC §1 symbols; defaults are the paper's
+//! window = 4
+//! horizon = 16
+//!
+//! [loader]
+//! seed = 0
+//! batch_size = 32
+//!
+//! [[sources]]
+//! kind = "lerobot"               # or "rlds", "scannet"
+//! path = "../datasets/lerobot_v30_star"
+//! weight = 1.0
+//! [sources.features]             # lerobot: which features are pose, gripper, views
+//! ee_pose = "observation.ee_pose"
+//! gripper = "observation.gripper_position"
+//! views = ["observation.images.exterior", "observation.images.wrist"]
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::Deserialize;
+
+use crate::error::{DataError, Location, Result, read_text};
+use crate::lerobot::{LeRobotConfig, LeRobotDataset};
+use crate::loader::{LoaderConfig, Mixture};
+use crate::rlds::{RldsConfig, RldsDataset};
+use crate::sample::SampleConfig;
+use crate::scannet::{ScanNetConfig, ScanNetDataset};
+use crate::source::{EpisodeReader, EpisodeSource, SampleSource};
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    #[serde(default = "SampleConfig::paper")]
+    pub sample: SampleConfig,
+    #[serde(default)]
+    pub loader: LoaderConfig,
+    pub sources: Vec<SourceConfig>,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum SourceConfig {
+    Lerobot {
+        path: PathBuf,
+        #[serde(default = "one")]
+        weight: f64,
+        /// Default: `<path>/meta/subtasks.jsonl`.
+        #[serde(default)]
+        sidecar: Option<PathBuf>,
+        #[serde(default)]
+        features: LeRobotConfig,
+    },
+    Rlds {
+        path: PathBuf,
+        #[serde(default = "one")]
+        weight: f64,
+        #[serde(default)]
+        sidecar: Option<PathBuf>,
+        #[serde(default)]
+        features: RldsConfig,
+    },
+    Scannet {
+        path: PathBuf,
+        #[serde(default = "one")]
+        weight: f64,
+        #[serde(default)]
+        layout: ScanNetConfig,
+    },
+}
+
+impl SourceConfig {
+    pub fn path(&self) -> &Path {
+        match self {
+            SourceConfig::Lerobot { path, .. }
+            | SourceConfig::Rlds { path, .. }
+            | SourceConfig::Scannet { path, .. } => path,
+        }
+    }
+
+    pub fn weight(&self) -> f64 {
+        match self {
+            SourceConfig::Lerobot { weight, .. }
+            | SourceConfig::Rlds { weight, .. }
+            | SourceConfig::Scannet { weight, .. } => *weight,
+        }
+    }
+
+    /// The same source with its dataset and sidecar paths resolved against `base` (the config
+    /// file's folder).
+    pub fn resolved(&self, base: &Path) -> SourceConfig {
+        let mut s = self.clone();
+        match &mut s {
+            SourceConfig::Lerobot { path, sidecar, .. }
+            | SourceConfig::Rlds { path, sidecar, .. } => {
+                *path = base.join(&*path);
+                *sidecar = sidecar.as_deref().map(|p| base.join(p));
+            }
+            SourceConfig::Scannet { path, .. } => *path = base.join(&*path),
+        }
+        s
+    }
+
+    /// Opens an episode source (LeRobot, RLDS); `None` for ScanNet, which has no episodes.
+    pub fn open_episodes(&self) -> Result<Option<EpisodeSource>> {
+        let (reader, sidecar) = match self {
+            SourceConfig::Lerobot {
+                path,
+                sidecar,
+                features,
+                ..
+            } => (
+                EpisodeReader::LeRobot(LeRobotDataset::open(path, features.clone())?),
+                sidecar,
+            ),
+            SourceConfig::Rlds {
+                path,
+                sidecar,
+                features,
+                ..
+            } => {
+                let ds = RldsDataset::open(path, features.clone())?;
+                let refs = ds.records().collect();
+                (EpisodeReader::Rlds(ds, refs), sidecar)
+            }
+            SourceConfig::Scannet { .. } => return Ok(None),
+        };
+        EpisodeSource::open(reader, sidecar.clone()).map(Some)
+    }
+
+    pub fn open(&self) -> Result<Arc<dyn SampleSource>> {
+        if let SourceConfig::Scannet { path, layout, .. } = self {
+            return Ok(Arc::new(ScanNetDataset::open(path, layout.clone())?));
+        }
+        match self.open_episodes()? {
+            Some(source) => Ok(Arc::new(source)),
+            None => Err(DataError::invalid(
+                Location::at(self.path()),
+                "an episode dataset",
+                "none",
+            )),
+        }
+    }
+}
+
+impl DataConfig {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = read_text(path)?;
+        let config: DataConfig = toml::from_str(&text)
+            .map_err(|e| DataError::malformed(Location::at(path), "TOML", e))?;
+        if config.sources.is_empty() {
+            return Err(DataError::invalid(
+                Location::at(path).field("sources"),
+                "at least one [[sources]] table",
+                "none",
+            ));
+        }
+        Ok(config)
+    }
+
+    /// The sources with paths resolved against the config file's folder.
+    pub fn resolved_sources(&self, config_path: &Path) -> Vec<SourceConfig> {
+        let base = config_path.parent().unwrap_or(Path::new("."));
+        self.sources.iter().map(|s| s.resolved(base)).collect()
+    }
+
+    pub fn open_sources(&self, config_path: &Path) -> Result<Mixture> {
+        let sources = self
+            .resolved_sources(config_path)
+            .iter()
+            .map(|s| Ok((s.open()?, s.weight())))
+            .collect::<Result<_>>()?;
+        Ok(Mixture { sources })
+    }
+}

@@ -1,0 +1,37 @@
+//! Readers for the ST-π training data in the formats it is published in, and the assembly of
+//! SPEC §5.2 training samples from them. Readers know formats, not models: everything here is
+//! plain Rust data; the trainer turns it into tensors.
+//!
+//! Data flows reader → [`episode::Episode`] (or ScanNet scene) → [`sample::Sample`] →
+//! [`loader::Batch`]:
+//! - formats: [`lerobot`] (v2.1/v3.0 parquet + [`video`]), [`rlds`] over [`tfrecord`] and
+//!   [`tf_example`], [`scannet`] with [`ply`], the sub-task [`sidecar`], still images in
+//!   [`image_io`];
+//! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
+//! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
+//!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
+//!   [`normalize`] (norm_stats.json); [`config`] reads it all from TOML;
+//! - the `stpi-data` tool: [`check`], plus `sample` and `stats` in `main.rs`.
+
+pub mod actions;
+pub mod check;
+pub mod config;
+pub mod episode;
+pub mod error;
+pub mod geometry;
+pub mod image_io;
+pub mod lerobot;
+pub mod loader;
+pub mod normalize;
+pub mod ply;
+pub mod preprocess;
+pub mod rlds;
+pub mod sample;
+pub mod scannet;
+pub mod sidecar;
+pub mod source;
+pub mod tf_example;
+pub mod tfrecord;
+pub mod video;
+
+pub use error::{DataError, EpisodeKey, Location, Result};

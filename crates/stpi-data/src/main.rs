@@ -1,0 +1,215 @@
+//! `stpi-data`: look at training data the way the trainer will see it.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use stpi_data::check::{check, detect};
+use stpi_data::config::DataConfig;
+use stpi_data::normalize::{DimStats, NormStats, action_rows};
+use stpi_data::{DataError, Location};
+
+#[derive(Parser)]
+#[command(
+    name = "stpi-data",
+    version,
+    about = "Check, inspect and summarise ST-π training data (LeRobot v2.1/v3.0, DROID RLDS, ScanNet + ScanRefer)",
+    long_about = "Check, inspect and summarise ST-π training data.\n\n\
+        Datasets are read in their published formats: LeRobot v2.1/v3.0 folders (meta/info.json), \
+        DROID RLDS TFRecord shards, and ScanNet scenes with ScanRefer/Scan2Cap JSON. Episode \
+        datasets need the sub-task sidecar meta/subtasks.jsonl (SPEC §5.1).\n\n\
+        Typical use:\n  \
+        stpi-data check datasets/lerobot_v30_star\n  \
+        stpi-data sample configs/data.toml --index 0 --json\n  \
+        stpi-data stats configs/data.toml --out norm_stats.json"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Validate a dataset: every episode, frame counts, feature shapes, non-finite values,
+    /// sidecar ranges and overlaps, decodable images and videos. Lists every problem found
+    /// and exits non-zero if there was any.
+    Check {
+        /// A dataset folder (LeRobot root, RLDS shard folder or ScanNet root), or a TOML data
+        /// config with --config to check all its sources with their exact settings.
+        dataset: PathBuf,
+        /// Treat DATASET as a data config (TOML) and check each of its sources.
+        #[arg(long)]
+        config: bool,
+    },
+    /// Print the training targets of one sample: instruction, sub-task descriptions, boxes,
+    /// durations, action chunk and every mask.
+    Sample {
+        /// A TOML data config ([sample], [loader], [[sources]]).
+        config: PathBuf,
+        /// Sample number, counting the config's sources one after another in file order.
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        /// Print the sample as JSON instead of a readable summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Compute action normalisation statistics (mean, std, q01, q99 per dimension) over every
+    /// valid action step of the config's episode sources, and warn about near-constant
+    /// dimensions that would blow up quantile normalisation.
+    Stats {
+        /// A TOML data config.
+        config: PathBuf,
+        /// Where to write norm_stats.json.
+        #[arg(long, default_value = "norm_stats.json")]
+        out: PathBuf,
+    },
+}
+
+fn progress(message: &str) -> ProgressBar {
+    let bar = ProgressBar::new(0).with_message(message.to_string());
+    if let Ok(style) = ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} ({eta})") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+fn run_check(path: &Path, is_config: bool) -> Result<bool, DataError> {
+    let sources = if is_config {
+        DataConfig::read(path)?.resolved_sources(path)
+    } else {
+        vec![detect(path)?]
+    };
+    let mut clean = true;
+    for source in &sources {
+        let report = check(source, &progress("episodes"));
+        println!("{} dataset {}", report.kind, report.dataset.display());
+        println!(
+            "  {} episodes, {} frames, {} samples",
+            report.episodes, report.frames, report.samples
+        );
+        for note in &report.notes {
+            println!("  note: {note}");
+        }
+        if report.problems.is_empty() {
+            println!("  no problems found");
+        } else {
+            clean = false;
+            println!("  {} problem(s):", report.problems.len());
+            for p in &report.problems {
+                println!("  - {p}");
+            }
+        }
+    }
+    Ok(clean)
+}
+
+fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
+    let config = DataConfig::read(path)?;
+    let mixture = config.open_sources(path)?;
+    let mut rest = index;
+    for (source, _) in &mixture.sources {
+        if rest < source.len() {
+            let (sample, _) = source.sample(rest, &config.sample)?;
+            if json {
+                let text = serde_json::to_string_pretty(&sample)
+                    .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+                println!("{text}");
+                return Ok(());
+            }
+            println!("dataset      {}", source.root().display());
+            println!("episode      {}  frame {}", sample.episode, sample.frame);
+            println!("instruction  {:?}", sample.instruction);
+            println!(
+                "window       frames {:?}  t {:?} s",
+                sample.window_frames, sample.timestamps
+            );
+            for (k, p) in sample.prompts.iter().enumerate() {
+                match p.valid {
+                    false => println!("prompt {}     (padding)", k + 1),
+                    true => println!(
+                        "prompt {}     {:?}  target {:?} mask {:?}  duration {:.3} s{}",
+                        k + 1,
+                        p.description,
+                        p.spatial,
+                        p.spatial_mask,
+                        p.duration_s,
+                        if p.duration_mask { "" } else { " (masked)" }
+                    ),
+                }
+            }
+            let dim = config.sample.action_dim;
+            for (h, valid) in sample.actions.step_mask.iter().enumerate() {
+                let row = &sample.actions.values[h * dim..h * dim + 8];
+                match valid {
+                    true => println!("action {h:<3}   {row:?}"),
+                    false => println!("action {h:<3}   (masked)"),
+                }
+            }
+            return Ok(());
+        }
+        rest -= source.len();
+    }
+    Err(DataError::invalid(
+        Location::at(path).field("--index"),
+        format!("a sample below {}", index - rest),
+        index.to_string(),
+    ))
+}
+
+const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper", "dt"];
+
+fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
+    let config = DataConfig::read(path)?;
+    let mut rows = Vec::new();
+    for source in &config.resolved_sources(path) {
+        if let Some(episodes) = source.open_episodes()? {
+            rows.extend(action_rows(&episodes, &progress("episodes"))?);
+        }
+    }
+    if rows.is_empty() {
+        return Err(DataError::invalid(
+            Location::at(path).field("sources"),
+            "an episode source with action steps",
+            "none",
+        ));
+    }
+    let stats = DimStats::compute(&rows);
+    for d in stats.near_constant() {
+        eprintln!(
+            "warning: action dim {d} ({}) is near-constant (q01 {:.3e}, q99 {:.3e}, std {:.3e}): \
+             quantile normalisation would amplify its noise; consider z-score or fixing the stats",
+            ACTION_NAMES[d], stats.q01[d], stats.q99[d], stats.std[d]
+        );
+    }
+    let file = NormStats {
+        norm_stats: [("actions".to_string(), stats)].into(),
+    };
+    let text = serde_json::to_string_pretty(&file)
+        .map_err(|e| DataError::malformed(Location::at(out), "JSON output", e))?;
+    std::fs::write(out, text).map_err(|e| DataError::io(Location::at(out), e))?;
+    println!("wrote {} ({} action steps)", out.display(), rows.len());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Check { dataset, config } => run_check(&dataset, config),
+        Command::Sample {
+            config,
+            index,
+            json,
+        } => run_sample(&config, index, json).map(|()| true),
+        Command::Stats { config, out } => run_stats(&config, &out).map(|()| true),
+    };
+    match result {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

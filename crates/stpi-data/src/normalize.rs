@@ -1,0 +1,135 @@
+//! Action normalisation statistics (`norm_stats.json`, openpi's layout
+//! `{"norm_stats": {"actions": {mean, std, q01, q99}}}`) and the two normalisations of SPEC
+//! §3.9: quantile (π0.5: q01/q99 → [−1, 1]) and z-score.
+
+use std::collections::BTreeMap;
+
+use indicatif::ProgressBar;
+use serde::{Deserialize, Serialize};
+
+use crate::actions::action_at;
+use crate::error::Result;
+use crate::source::EpisodeSource;
+
+/// Added to the denominators, as openpi does, so a constant dimension does not divide by zero.
+const EPS: f64 = 1e-6;
+
+/// Below this spread a dimension is "near-constant": quantile normalisation would multiply its
+/// noise by more than 1/spread and training diverges (openpi's README troubleshooting).
+pub const MIN_SPREAD: f64 = 1e-4;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DimStats {
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    pub q01: Vec<f64>,
+    pub q99: Vec<f64>,
+    /// Number of vectors the statistics came from.
+    #[serde(default)]
+    pub count: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NormStats {
+    pub norm_stats: BTreeMap<String, DimStats>,
+}
+
+/// Quantile of sorted values with linear interpolation (numpy's default).
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+impl DimStats {
+    /// Exact statistics over `rows` (each of the same width). Exact quantiles need every value
+    /// in memory, 8 bytes per value: fine up to ~10⁸ values.
+    pub fn compute(rows: &[Vec<f64>]) -> Self {
+        let dims = rows.first().map_or(0, Vec::len);
+        let n = rows.len() as f64;
+        let mut s = DimStats {
+            mean: vec![0.0; dims],
+            std: vec![0.0; dims],
+            q01: vec![0.0; dims],
+            q99: vec![0.0; dims],
+            count: rows.len() as u64,
+        };
+        for d in 0..dims {
+            let mut col: Vec<f64> = rows.iter().map(|r| r[d]).collect();
+            let mean = col.iter().sum::<f64>() / n.max(1.0);
+            let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n.max(1.0);
+            col.sort_by(f64::total_cmp);
+            s.mean[d] = mean;
+            s.std[d] = var.sqrt();
+            s.q01[d] = quantile(&col, 0.01);
+            s.q99[d] = quantile(&col, 0.99);
+        }
+        s
+    }
+
+    /// Dimensions whose q99 − q01 or std is below [`MIN_SPREAD`].
+    pub fn near_constant(&self) -> Vec<usize> {
+        (0..self.mean.len())
+            .filter(|&d| self.q99[d] - self.q01[d] < MIN_SPREAD || self.std[d] < MIN_SPREAD)
+            .collect()
+    }
+
+    /// (x − q01)/(q99 − q01 + ε)·2 − 1 on the first dims (padding dims pass through).
+    pub fn quantile_normalize(&self, x: &mut [f32]) {
+        for (d, v) in x.iter_mut().enumerate().take(self.mean.len()) {
+            let (lo, hi) = (self.q01[d], self.q99[d]);
+            *v = ((f64::from(*v) - lo) / (hi - lo + EPS) * 2.0 - 1.0) as f32;
+        }
+    }
+
+    /// (x − mean)/(std + ε) on the first dims.
+    pub fn zscore_normalize(&self, x: &mut [f32]) {
+        for (d, v) in x.iter_mut().enumerate().take(self.mean.len()) {
+            *v = ((f64::from(*v) - self.mean[d]) / (self.std[d] + EPS)) as f32;
+        }
+    }
+}
+
+/// The real action dims of every valid action step (each frame of a sub-task that has a next
+/// frame: the steps a chunk can contain) of an episode source.
+pub fn action_rows(source: &EpisodeSource, progress: &ProgressBar) -> Result<Vec<Vec<f64>>> {
+    progress.set_length(source.episode_count() as u64);
+    let mut rows = Vec::new();
+    for pos in 0..source.episode_count() {
+        let episode = source.episode(pos)?;
+        for s in source.subtasks(pos) {
+            rows.extend(
+                (s.start_frame..s.end_frame).filter_map(|i| action_at(&episode, i).map(Vec::from)),
+            );
+        }
+        progress.inc(1);
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_and_normalisations_by_hand() {
+        // Dim 0: 0..=100 (q01 = 1, q99 = 99, mean 50); dim 1 constant.
+        let rows: Vec<Vec<f64>> = (0..=100).map(|i| vec![f64::from(i), 3.0]).collect();
+        let s = DimStats::compute(&rows);
+        assert_eq!((s.q01[0], s.q99[0], s.mean[0]), (1.0, 99.0, 50.0));
+        assert!((s.std[0] - (850.0f64).sqrt()).abs() < 1e-9);
+        assert_eq!(s.near_constant(), [1]);
+        let mut x = [99.0f32, 3.0, 7.0];
+        s.quantile_normalize(&mut x);
+        assert!(
+            (x[0] - 1.0).abs() < 1e-6 && x[1] == -1.0 && x[2] == 7.0,
+            "{x:?}"
+        );
+        let mut z = [50.0f32 + 850f32.sqrt()];
+        s.zscore_normalize(&mut z);
+        assert!((z[0] - 1.0).abs() < 1e-5);
+    }
+}

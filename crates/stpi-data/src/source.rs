@@ -1,0 +1,181 @@
+//! Datasets opened for sampling: the list of (episode, frame) pairs that make samples, and how to
+//! build sample i. One kind for episode data (LeRobot, RLDS — with their sub-task sidecar) and
+//! one for ScanNet.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use crate::episode::Episode;
+use crate::error::{DataError, Location, Result};
+use crate::lerobot::LeRobotDataset;
+use crate::rlds::{RecordRef, RldsDataset};
+use crate::sample::{Sample, SampleConfig, assemble, sample_frames};
+use crate::scannet::ScanNetDataset;
+use crate::sidecar::{Subtask, SubtaskSidecar};
+
+pub trait SampleSource: Send + Sync {
+    /// The dataset's root, for messages.
+    fn root(&self) -> &std::path::Path;
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Sample `i` and the episode whose views hold its pixels.
+    fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)>;
+}
+
+/// The episode readers behind an [`EpisodeSource`].
+pub enum EpisodeReader {
+    LeRobot(LeRobotDataset),
+    Rlds(RldsDataset, Vec<RecordRef>),
+}
+
+impl EpisodeReader {
+    pub fn root(&self) -> &std::path::Path {
+        match self {
+            EpisodeReader::LeRobot(d) => &d.root,
+            EpisodeReader::Rlds(d, _) => &d.root,
+        }
+    }
+
+    pub fn count(&self) -> usize {
+        match self {
+            EpisodeReader::LeRobot(d) => d.episodes.len(),
+            EpisodeReader::Rlds(_, refs) => refs.len(),
+        }
+    }
+
+    pub fn read(&self, pos: usize) -> Result<Episode> {
+        let episode = self.read_unvalidated(pos)?;
+        match episode.validate().into_iter().next() {
+            Some(first) => Err(first),
+            None => Ok(episode),
+        }
+    }
+
+    pub fn read_unvalidated(&self, pos: usize) -> Result<Episode> {
+        match self {
+            EpisodeReader::LeRobot(d) => d.read_episode_unvalidated(pos),
+            EpisodeReader::Rlds(d, refs) => {
+                let r = refs.get(pos).copied().ok_or_else(|| {
+                    DataError::invalid(
+                        Location::at(&d.root),
+                        format!("an episode position below {}", refs.len()),
+                        pos.to_string(),
+                    )
+                })?;
+                d.read_episode_unvalidated(r)
+            }
+        }
+    }
+}
+
+/// How many decoded episodes an [`EpisodeSource`] keeps: enough for the loader's workers to
+/// share the episodes of neighbouring samples without holding a whole dataset.
+const EPISODE_CACHE: usize = 16;
+
+pub struct EpisodeSource {
+    reader: EpisodeReader,
+    /// Per episode position, its sidecar sub-tasks.
+    subtasks: Vec<Vec<Subtask>>,
+    /// (episode position, frame) per sample.
+    index: Vec<(usize, usize)>,
+    cache: Mutex<Vec<(usize, Arc<Episode>)>>,
+}
+
+impl EpisodeSource {
+    /// Reads every episode once (validating it against the sidecar) to index the samples.
+    pub fn open(reader: EpisodeReader, sidecar_path: Option<PathBuf>) -> Result<Self> {
+        let path = sidecar_path.unwrap_or_else(|| reader.root().join("meta/subtasks.jsonl"));
+        let sidecar = SubtaskSidecar::read(&path)?;
+        let mut subtasks = Vec::new();
+        let mut index = Vec::new();
+        for pos in 0..reader.count() {
+            let episode = reader.read(pos)?;
+            if let Some(first) = sidecar
+                .check_episode(&episode.key, episode.len())
+                .into_iter()
+                .next()
+            {
+                return Err(first);
+            }
+            let mine = sidecar.get(&episode.key).unwrap_or_default().to_vec();
+            index.extend(sample_frames(&mine).map(|f| (pos, f)));
+            subtasks.push(mine);
+        }
+        Ok(EpisodeSource {
+            reader,
+            subtasks,
+            index,
+            cache: Mutex::new(Vec::new()),
+        })
+    }
+
+    pub fn episode_count(&self) -> usize {
+        self.subtasks.len()
+    }
+
+    pub fn subtasks(&self, pos: usize) -> &[Subtask] {
+        self.subtasks
+            .get(pos)
+            .map(Vec::as_slice)
+            .unwrap_or_default()
+    }
+
+    /// Episode `pos`, shared with the loader's cache.
+    pub fn episode(&self, pos: usize) -> Result<Arc<Episode>> {
+        // A poisoned lock only means another worker panicked mid-update; the cache is still a
+        // list of complete entries.
+        let lock = || self.cache.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, e)) = lock().iter().find(|(p, _)| *p == pos) {
+            return Ok(e.clone());
+        }
+        let episode = Arc::new(self.reader.read(pos)?);
+        let mut cache = lock();
+        if cache.len() >= EPISODE_CACHE {
+            cache.remove(0);
+        }
+        cache.push((pos, episode.clone()));
+        Ok(episode)
+    }
+}
+
+impl SampleSource for EpisodeSource {
+    fn root(&self) -> &std::path::Path {
+        self.reader.root()
+    }
+
+    fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)> {
+        let &(pos, frame) = self.index.get(i).ok_or_else(|| {
+            DataError::invalid(
+                Location::at(self.root()),
+                format!("a sample index below {}", self.index.len()),
+                i.to_string(),
+            )
+        })?;
+        let episode = self.episode(pos)?;
+        let sample = assemble(&episode, &self.subtasks[pos], frame, config)?;
+        Ok((sample, episode))
+    }
+}
+
+impl SampleSource for ScanNetDataset {
+    fn root(&self) -> &std::path::Path {
+        &self.root
+    }
+
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)> {
+        let sample = ScanNetDataset::sample(self, i, config)?;
+        let d = &self.descriptions[self.samples[i].0];
+        let episode = self.scenes[&d.scene_id].episode(self.config.fps, &d.description);
+        Ok((sample, Arc::new(episode)))
+    }
+}

@@ -1,0 +1,199 @@
+//! Every bad-input case of the issue gives an error naming the file, the episode/frame and the
+//! field, and `check` lists every problem of a dataset rather than the first.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use indicatif::ProgressBar;
+use stpi_data::check::{check, detect};
+use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
+
+fn datasets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets")
+}
+
+fn problems(path: &Path) -> Vec<String> {
+    let report = check(&detect(path).unwrap(), &ProgressBar::hidden());
+    report.problems.iter().map(|p| p.to_string()).collect()
+}
+
+fn contains(messages: &[String], parts: &[&str]) {
+    assert!(
+        messages.iter().any(|m| parts.iter().all(|p| m.contains(p))),
+        "no message with {parts:?} in {messages:#?}"
+    );
+}
+
+#[test]
+fn check_lists_every_problem_of_a_broken_dataset() {
+    let p = problems(&datasets().join("bad/lerobot_problems"));
+    assert_eq!(p.len(), 5, "{p:#?}");
+    // NaN in a state, with file, episode, frame and field.
+    contains(
+        &p,
+        &[
+            "episode_000000.parquet, episode 0, frame 2, field `ee_pose`",
+            "NaN",
+        ],
+    );
+    // Overlapping sub-tasks and a sub-task past the episode end.
+    contains(
+        &p,
+        &[
+            "subtasks.jsonl, episode 0, line 1, field `subtasks[1].start_frame`",
+            "no overlap",
+        ],
+    );
+    contains(
+        &p,
+        &["episode 0, field `subtasks[1].end_frame`: expected end_frame <= 4"],
+    );
+    // A truncated (undecodable) video and a malformed parquet file.
+    contains(&p, &["exterior_1_left/episode_000000.mp4", "malformed MP4"]);
+    contains(&p, &["episode_000001.parquet: malformed parquet"]);
+}
+
+#[test]
+fn unknown_codec_says_how_to_fix_it() {
+    let p = problems(&datasets().join("bad/lerobot_h264"));
+    assert_eq!(p.len(), 2, "{p:#?}");
+    contains(
+        &p,
+        &[
+            "episode_000000.mp4, field `codec`",
+            "\"avc1",
+            "not supported",
+            "libsvtav1",
+        ],
+    );
+}
+
+#[test]
+fn bad_crc_is_found_by_check() {
+    let p = problems(&datasets().join("bad/droid_rlds_bad_crc"));
+    contains(
+        &p,
+        &[
+            "droid-train.tfrecord-00000-of-00001",
+            "record 0",
+            "CRC mismatch in record data",
+        ],
+    );
+}
+
+#[test]
+fn clean_fixtures_have_no_problems() {
+    for d in [
+        "lerobot_v30_star",
+        "lerobot_v21_droid",
+        "droid_rlds/droid/1.0.1",
+        "scannet",
+    ] {
+        assert_eq!(problems(&datasets().join(d)), Vec::<String>::new(), "{d}");
+    }
+}
+
+fn temp_copy(name: &str, from: &Path) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("stpi-bad-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    copy_dir(from, &dir);
+    dir
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn missing_and_malformed_metadata_name_the_file() {
+    let root = temp_copy("v21", &datasets().join("lerobot_v21_droid"));
+    std::fs::remove_file(root.join("meta/tasks.jsonl")).unwrap();
+    let e = LeRobotDataset::open(&root, LeRobotConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("meta/tasks.jsonl: cannot read"), "{e}");
+
+    std::fs::write(
+        root.join("meta/info.json"),
+        "{\"codebase_version\": \"v2.1\", ",
+    )
+    .unwrap();
+    let e = LeRobotDataset::open(&root, LeRobotConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("meta/info.json: malformed JSON: EOF"), "{e}");
+
+    let e = detect(&root.join("meta")).unwrap_err().to_string();
+    assert!(e.contains("expected a LeRobot dataset"), "{e}");
+}
+
+#[test]
+fn wrong_dtype_or_shape_names_the_feature() {
+    let config = LeRobotConfig {
+        ee_pose: "observation.state.joint_position".into(),
+        ..LeRobotConfig::default()
+    };
+    let e = LeRobotDataset::open(&datasets().join("lerobot_v21_droid"), config)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("field `features.observation.state.joint_position`: expected float32/float64 of shape [6], found float32 of shape [7]"),
+        "{e}"
+    );
+    let config = LeRobotConfig {
+        gripper: "language_instruction".into(),
+        ..LeRobotConfig::default()
+    };
+    let e = LeRobotDataset::open(&datasets().join("lerobot_v21_droid"), config)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("found string of shape [1]"), "{e}");
+}
+
+#[test]
+fn the_tool_reports_and_exits_non_zero() {
+    let bin = env!("CARGO_BIN_EXE_stpi-data");
+    let out = Command::new(bin)
+        .args([
+            "check",
+            datasets().join("bad/lerobot_problems").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("5 problem(s)"), "{text}");
+
+    let out = Command::new(bin)
+        .args([
+            "sample",
+            datasets().join("fixtures.toml").to_str().unwrap(),
+            "--index",
+            "3",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sample: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(sample["prompts"][0]["description"], "reach the marker");
+    assert_eq!(sample["actions"]["step_mask"].as_array().unwrap().len(), 16);
+
+    let out = Command::new(bin).arg("--help").output().unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    for cmd in ["check", "sample", "stats"] {
+        assert!(help.contains(cmd), "{help}");
+    }
+}

@@ -1,0 +1,181 @@
+//! The LeRobot fixtures read end to end: v3.0 written by `lerobot==0.4.4`
+//! (`scripts/data/make_lerobot_v30.py`) and v2.1 (`scripts/data/make_lerobot_v21.py`).
+
+use std::path::PathBuf;
+
+use stpi_data::episode::Episode;
+use stpi_data::image_io::{RgbImage, frames_rgb};
+use stpi_data::lerobot::info::Version;
+use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
+use stpi_data::sample::{SampleConfig, assemble};
+use stpi_data::sidecar::SubtaskSidecar;
+use stpi_data::{EpisodeKey, Location};
+
+fn datasets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets")
+}
+
+fn star_config() -> LeRobotConfig {
+    LeRobotConfig {
+        ee_pose: "observation.ee_pose".into(),
+        gripper: "observation.gripper_position".into(),
+        views: vec![
+            "observation.images.exterior".into(),
+            "observation.images.wrist".into(),
+            "observation.images.top".into(),
+        ],
+    }
+}
+
+fn open_v30() -> LeRobotDataset {
+    LeRobotDataset::open(&datasets().join("lerobot_v30_star"), star_config()).unwrap()
+}
+
+/// The fixture draws a yellow bar 8 px wide at x = (4 + 6i)·scale on a bluish frame i.
+fn assert_bar_at(img: &RgbImage, i: usize, scale: usize) {
+    let px = |x: usize, y: usize| {
+        let o = (y * img.width as usize + x) * 3;
+        [img.data[o], img.data[o + 1], img.data[o + 2]]
+    };
+    let bar = px((4 + 6 * i) * scale + 4 * scale / 2, img.height as usize / 2);
+    assert!(
+        bar[0] > 180 && bar[1] > 150 && bar[2] < 110,
+        "frame {i}: bar pixel {bar:?}"
+    );
+    let background = px(img.width as usize - 2, 2);
+    assert!(
+        background[2] > 90 && background[0] < 80,
+        "frame {i}: background {background:?}"
+    );
+}
+
+fn decode(ep: &Episode, view: usize, frames: &[usize]) -> Vec<RgbImage> {
+    frames_rgb(&ep.views[view].frames, &Location::at(&ep.source), frames).unwrap()
+}
+
+#[test]
+fn v30_metadata_written_by_lerobot() {
+    let ds = open_v30();
+    assert_eq!(ds.version, Version::V30);
+    assert_eq!(ds.info.fps, 10.0);
+    assert_eq!(ds.episodes.len(), 2);
+    assert_eq!(
+        ds.tasks.values().collect::<Vec<_>>(),
+        [
+            "pick up the red block and place it in the bowl fast",
+            "pick up the red block and place it in the bowl slowly"
+        ]
+    );
+    let stats = ds.stats().unwrap().unwrap();
+    assert_eq!(
+        stats["observation.ee_pose"]["max"][0]
+            .as_f64()
+            .map(|v| v as f32),
+        Some(0.47)
+    );
+}
+
+#[test]
+fn v30_episode_rows_videos_and_images() {
+    let ds = open_v30();
+    let ep = ds.read_episode(1).unwrap();
+    assert_eq!(ep.key, EpisodeKey::Index(1));
+    assert_eq!(ep.len(), 6);
+    assert!(
+        ep.instruction.ends_with("slowly"),
+        "speed descriptor kept: {}",
+        ep.instruction
+    );
+    assert!((ep.timestamps[5] - 0.5).abs() < 1e-6);
+    assert!((ep.ee_poses[5].position[0] - 0.45).abs() < 1e-6);
+    assert_eq!(ep.gripper, [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
+    // Both cameras share one MP4 per key with episode 0 before it: frames 0, 3, 5 of this
+    // episode are at 0.8 s, 1.1 s and 1.3 s of the file.
+    for view in 0..2 {
+        let frames = decode(&ep, view, &[5, 0, 3]);
+        for (img, i) in frames.iter().zip([5, 0, 3]) {
+            assert_eq!((img.width, img.height), (64, 64));
+            assert_bar_at(img, i, 1);
+        }
+    }
+    let top = decode(&ep, 2, &[2]);
+    assert_eq!((top[0].width, top[0].height), (32, 32));
+}
+
+#[test]
+fn v30_star_sample_from_the_sidecar() {
+    let ds = open_v30();
+    let sidecar = SubtaskSidecar::read(&ds.root.join("meta/subtasks.jsonl")).unwrap();
+    let ep = ds.read_episode(0).unwrap();
+    assert!(sidecar.check_episode(&ep.key, ep.len()).is_empty());
+    let config = SampleConfig {
+        window: 4,
+        stride: 2,
+        prompts: 3,
+        horizon: 3,
+        action_dim: 32,
+    };
+    let s = assemble(&ep, sidecar.get(&ep.key).unwrap(), 4, &config).unwrap();
+    assert_eq!(s.window_frames, [0, 0, 2, 4]);
+    assert!(s.instruction.ends_with("fast"));
+    let names: Vec<&str> = s.prompts.iter().map(|p| p.description.as_str()).collect();
+    assert_eq!(names, ["grasp the red block", "place it in the bowl", ""]);
+    // "grasp" spans frames 3..5 = 0.2 s, 0.1 s of it gone at frame 4.
+    assert!((s.prompts[0].duration_s - 0.1).abs() < 1e-6);
+    assert_eq!(
+        s.prompts[0].spatial_mask,
+        [true, true, true, false, false, false]
+    );
+    assert!((s.prompts[1].duration_s - 0.4).abs() < 1e-6);
+    assert_eq!(s.actions.step_mask, [true, false, false]);
+    let want = [0.01, 0.0, 0.0, 0.0, 0.0, 0.1, 1.0, 0.1];
+    for (got, want) in s.actions.values[..8].iter().zip(want) {
+        assert!((got - want).abs() < 1e-5, "{:?}", &s.actions.values[..8]);
+    }
+}
+
+fn v21_config() -> LeRobotConfig {
+    LeRobotConfig {
+        views: vec![
+            "observation.images.exterior_1_left".into(),
+            "observation.images.wrist_left".into(),
+        ],
+        ..LeRobotConfig::default()
+    }
+}
+
+#[test]
+fn v21_droid_layout() {
+    let root = datasets().join("lerobot_v21_droid");
+    let ds = LeRobotDataset::open(&root, v21_config()).unwrap();
+    assert_eq!(ds.version, Version::V21);
+    assert_eq!(ds.episodes.len(), 2);
+    let ep = ds.read_episode(1).unwrap();
+    assert_eq!(ep.len(), 5);
+    assert_eq!(ep.instruction, "wipe the table");
+    let frames = decode(&ep, 0, &[4, 1]);
+    assert_bar_at(&frames[0], 4, 1);
+    assert_bar_at(&frames[1], 1, 1);
+    let wrist = decode(&ep, 1, &[0]);
+    assert_eq!((wrist[0].width, wrist[0].height), (64, 64));
+    let sidecar = SubtaskSidecar::read(&root.join("meta/subtasks.jsonl")).unwrap();
+    for meta in &ds.episodes {
+        let key = EpisodeKey::Index(meta.index);
+        assert!(sidecar.check_episode(&key, meta.length).is_empty());
+    }
+}
+
+#[test]
+fn unknown_feature_names_list_what_the_dataset_has() {
+    let config = LeRobotConfig {
+        ee_pose: "observation.cartesian".into(),
+        ..star_config()
+    };
+    let e = LeRobotDataset::open(&datasets().join("lerobot_v30_star"), config).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("info.json, field `features.observation.cartesian`"),
+        "{msg}"
+    );
+    assert!(msg.contains("observation.ee_pose"), "{msg}");
+}

@@ -1,0 +1,91 @@
+//! The DROID RLDS fixture (`scripts/data/make_droid_rlds.py`) read end to end.
+
+use std::path::PathBuf;
+
+use stpi_data::episode::FrameSource;
+use stpi_data::image_io::frames_rgb;
+use stpi_data::rlds::{RldsConfig, RldsDataset};
+use stpi_data::sample::{SampleConfig, assemble};
+use stpi_data::sidecar::SubtaskSidecar;
+use stpi_data::{EpisodeKey, Location};
+
+fn datasets() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets")
+}
+
+fn droid() -> PathBuf {
+    datasets().join("droid_rlds/droid/1.0.1")
+}
+
+#[test]
+fn reads_both_episodes_with_their_metadata() {
+    let ds = RldsDataset::open(&droid(), RldsConfig::default()).unwrap();
+    let refs: Vec<_> = ds.records().collect();
+    assert_eq!(refs.len(), 2);
+    let ep = ds.read_episode(refs[0]).unwrap();
+    assert_eq!(ep.len(), 8);
+    assert_eq!(ep.instruction, "put the marker in the cup");
+    assert!(matches!(&ep.key, EpisodeKey::Name(p) if p.contains("/success/")));
+    assert_eq!(ep.views.len(), 3);
+    let img = frames_rgb(&ep.views[2].frames, &Location::at(&ep.source), &[7])
+        .unwrap()
+        .remove(0);
+    assert_eq!((img.width, img.height), (64, 36));
+    assert!(matches!(&ep.views[0].frames, FrameSource::Encoded(f) if f.len() == 8));
+
+    let failure = ds.read_episode(refs[1]).unwrap();
+    assert_eq!(failure.len(), 5);
+    assert_eq!(
+        failure.instruction, "",
+        "unannotated DROID episodes have no instruction"
+    );
+}
+
+#[test]
+fn sidecar_keyed_by_file_path_drives_the_sample() {
+    let ds = RldsDataset::open(&droid(), RldsConfig::default()).unwrap();
+    let sidecar = SubtaskSidecar::read(&droid().join("meta/subtasks.jsonl")).unwrap();
+    let ep = ds.read_episode(ds.records().next().unwrap()).unwrap();
+    assert!(sidecar.check_episode(&ep.key, ep.len()).is_empty());
+    let subtasks = sidecar.get(&ep.key).unwrap();
+    let config = SampleConfig {
+        window: 4,
+        stride: 1,
+        prompts: 3,
+        horizon: 4,
+        action_dim: 32,
+    };
+    let s = assemble(&ep, subtasks, 2, &config).unwrap();
+    assert_eq!(s.window_frames, [0, 0, 1, 2]);
+    assert_eq!(s.prompts[0].description, "reach the marker");
+    // (4 − 0) frames / 15 fps − 2/15 s elapsed.
+    assert!((s.prompts[0].duration_s - 2.0 / 15.0).abs() < 1e-6);
+    assert_eq!(s.prompts[1].description, "drop the marker into the cup");
+    assert!((s.prompts[1].duration_s - 0.3).abs() < 1e-6);
+    assert!(!s.prompts[2].valid);
+    // Steps 2 and 3 are in "reach the marker" (frames 0..4); the chunk stops at its end.
+    assert_eq!(s.actions.step_mask, [true, true, false, false]);
+    // The fixture moves +1 cm in x and +0.05 rad in yaw per step with roll π (gripper down),
+    // so R_{i+1} R_iᵀ = Rz(0.05); the gripper closes at frame 4 (step 3 reaches it).
+    let row = |h: usize| &s.actions.values[h * 32..h * 32 + 8];
+    let want = [0.01, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 1.0 / 15.0];
+    for (got, want) in row(0).iter().zip(want) {
+        assert!((got - want).abs() < 1e-5, "{:?}", row(0));
+    }
+    assert_eq!(row(1)[6], 1.0);
+}
+
+#[test]
+fn bad_crc_shard_is_reported_with_file_and_record() {
+    let path = datasets().join("bad/droid_rlds_bad_crc");
+    let ds = RldsDataset::open(&path, RldsConfig::default()).unwrap();
+    let e = ds
+        .read_episode(ds.records().next().unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("droid-train.tfrecord-00000-of-00001, field `record 0 at byte 0`"),
+        "{e}"
+    );
+    assert!(e.contains("CRC mismatch in record data"), "{e}");
+}

@@ -1,0 +1,172 @@
+#!/usr/bin/env python3
+"""Writes the DROID RLDS fixture: a droid/1.0.1-layout TFRecord shard with two episodes, its
+DROID-ST sub-task sidecar keyed by `file_path`, and a bad-CRC copy of one record.
+
+The protobuf (tf.train.Example) and the TFRecord framing are written by hand with the standard
+library, following tensorflow/core/example/{example,feature}.proto and TFDS's example serializer
+(steps flattened: T values per step feature concatenated; floats as float_list, bools and ints as
+int64_list, text as bytes_list). No TensorFlow. JPEGs come from Pillow.
+
+Run: /work/venvs/lerobot/bin/python scripts/data/make_droid_rlds.py   (needs numpy, pillow)
+"""
+import io
+import json
+import math
+import pathlib
+import struct
+
+import numpy as np
+from PIL import Image
+
+ROOT = pathlib.Path(__file__).resolve().parents[2] / "datasets"
+OUT = ROOT / "droid_rlds" / "droid" / "1.0.1"
+BAD = ROOT / "bad" / "droid_rlds_bad_crc"
+SHARD = "droid-train.tfrecord-00000-of-00001"
+H, W = 36, 64  # DROID is 180x320; a fifth of it keeps the fixture small.
+
+
+# ---- protobuf wire format -------------------------------------------------------------
+def varint(n):
+    n &= (1 << 64) - 1  # int64 negatives are ten-byte two's complement
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def field_bytes(tag, payload):
+    return varint(tag << 3 | 2) + varint(len(payload)) + payload
+
+
+def feature_bytes_list(values):
+    return field_bytes(1, b"".join(field_bytes(1, v) for v in values))
+
+
+def feature_float_list(values):
+    packed = struct.pack("<%df" % len(values), *values)
+    return field_bytes(2, field_bytes(1, packed))
+
+
+def feature_int64_list(values):
+    packed = b"".join(varint(int(v)) for v in values)
+    return field_bytes(3, field_bytes(1, packed))
+
+
+def example(features):
+    entries = b"".join(
+        field_bytes(1, field_bytes(1, k.encode()) + field_bytes(2, v))
+        for k, v in sorted(features.items())
+    )
+    return field_bytes(1, entries)
+
+
+# ---- TFRecord framing ---------------------------------------------------------------
+def crc32c(data):
+    crc = 0xFFFFFFFF
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
+    return crc ^ 0xFFFFFFFF
+
+
+def masked(data):
+    c = crc32c(data)
+    return (((c >> 15) | (c << 17)) + 0xA282EAD8) & 0xFFFFFFFF
+
+
+def record(data):
+    n = struct.pack("<Q", len(data))
+    return n + struct.pack("<I", masked(n)) + data + struct.pack("<I", masked(data))
+
+
+# ---- episodes ------------------------------------------------------------------------
+def jpeg(step, view):
+    img = np.full((H, W, 3), (40 + 60 * view, 90, 160), np.uint8)
+    x = 4 + 6 * step
+    img[10:26, x : x + 12] = (230, 200, 40)
+    buf = io.BytesIO()
+    Image.fromarray(img).save(buf, format="JPEG", quality=75)
+    return buf.getvalue()
+
+
+def episode(file_path, instruction, steps, x0, yaw0):
+    # Hand-checkable motion: +1 cm in x and +0.05 rad of yaw per step; roll pi (gripper down).
+    cart = []
+    for i in range(steps):
+        cart += [x0 + 0.01 * i, 0.1, 0.3, math.pi, 0.0, yaw0 + 0.05 * i]
+    grip = [0.0 if i < steps // 2 else 1.0 for i in range(steps)]
+    joints = [0.1 * j for _ in range(steps) for j in range(7)]
+    views = ["exterior_image_1_left", "exterior_image_2_left", "wrist_image_left"]
+    f = {
+        "episode_metadata/file_path": feature_bytes_list([file_path.encode()]),
+        "episode_metadata/recording_folderpath": feature_bytes_list(
+            [file_path.rsplit("/", 1)[0].encode() + b"/recordings/MP4"]
+        ),
+        "steps/is_first": feature_int64_list([i == 0 for i in range(steps)]),
+        "steps/is_last": feature_int64_list([i == steps - 1 for i in range(steps)]),
+        "steps/is_terminal": feature_int64_list([i == steps - 1 for i in range(steps)]),
+        "steps/language_instruction": feature_bytes_list([instruction.encode()] * steps),
+        "steps/language_instruction_2": feature_bytes_list([b""] * steps),
+        "steps/language_instruction_3": feature_bytes_list([b""] * steps),
+        "steps/observation/cartesian_position": feature_float_list(cart),
+        "steps/observation/gripper_position": feature_float_list(grip),
+        "steps/observation/joint_position": feature_float_list(joints),
+        "steps/action_dict/cartesian_position": feature_float_list(cart),
+        "steps/action_dict/gripper_position": feature_float_list(grip),
+        "steps/action_dict/joint_position": feature_float_list(joints),
+        "steps/action": feature_float_list([0.0] * 7 * steps),
+        "steps/discount": feature_float_list([1.0] * steps),
+        "steps/reward": feature_float_list([float(i == steps - 1) for i in range(steps)]),
+    }
+    for v, name in enumerate(views):
+        f["steps/observation/" + name] = feature_bytes_list([jpeg(i, v) for i in range(steps)])
+    return example(f)
+
+
+EPISODES = [
+    ("/droid_raw/1.0.1/IRIS/success/2023-03-02/Thu_Mar__2_15:14:31_2023/trajectory.h5",
+     "put the marker in the cup", 8, 0.40, 0.0),
+    ("/droid_raw/1.0.1/ILIAD/failure/2023-04-11/Tue_Apr_11_10:02:17_2023/trajectory.h5",
+     "", 5, 0.50, 0.5),
+]
+
+SUBTASKS = [
+    {"file_path": EPISODES[0][0], "subtasks": [
+        {"start_frame": 0, "end_frame": 4, "description": "reach the marker",
+         "target": {"center": [0.46, 0.1, 0.25], "size": [0.02, 0.12, 0.02]}},
+        {"start_frame": 4, "end_frame": 8, "description": "drop the marker into the cup",
+         "target": {"center": [0.55, 0.2, 0.2], "size": None}, "duration_s": 0.3},
+    ]},
+    {"file_path": EPISODES[1][0], "subtasks": [
+        {"start_frame": 0, "end_frame": 5, "description": "push the block",
+         "target": {"center": [0.6, 0.0, 0.1], "size": [0.05, 0.05, 0.05]}},
+    ]},
+]
+
+
+def main():
+    records = [episode(*e) for e in EPISODES]
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / SHARD).write_bytes(b"".join(record(r) for r in records))
+    (OUT / "meta").mkdir(exist_ok=True)
+    with open(OUT / "meta" / "subtasks.jsonl", "w") as f:
+        for line in SUBTASKS:
+            f.write(json.dumps(line) + "\n")
+
+    # Bad variant: the second episode with one payload byte flipped. It lands inside a
+    # length-delimited value, so the protobuf still parses and only the CRC can tell.
+    bad = bytearray(record(records[1]))
+    bad[12 + len(records[1]) // 2] ^= 0x10
+    BAD.mkdir(parents=True, exist_ok=True)
+    (BAD / SHARD).write_bytes(bytes(bad))
+    print("wrote", OUT / SHARD, (OUT / SHARD).stat().st_size, "bytes")
+
+
+if __name__ == "__main__":
+    main()
