@@ -3,7 +3,7 @@
 //! the target chunk. If a mask, a head, the cache or the flow convention were wired wrongly, some
 //! term would stall.
 
-use burn::module::{Module, ModuleMapper, Param};
+use burn::module::Module;
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use rand::SeedableRng;
@@ -14,6 +14,10 @@ use stpi_losses::{
 };
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
+
+mod support;
+
+use support::Noise;
 
 const BATCH: usize = 2;
 const STEPS: usize = 450;
@@ -135,28 +139,15 @@ fn probe(m: &StPi, f: &Fixed) -> [f32; 4] {
     sum
 }
 
-struct Randomise;
-
-impl ModuleMapper for Randomise {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        // Perturb rather than replace: W_F keeps its identity, adaRMS gates open a little.
-        let noise = Tensor::random(
-            tensor.shape(),
-            Distribution::Normal(0.0, 0.02),
-            &tensor.device(),
-        );
-        // Detached, so that every parameter is a leaf of the autodiff graph.
-        Param::from_mapped_value(id, (tensor + noise).detach().require_grad(), mapper)
-    }
-}
-
 #[test]
 fn a_tiny_st_pi_overfits_fixed_samples() {
     let device = Device::default().autodiff();
     device.seed(7);
     let config = StPiConfig::tiny();
-    let mut model = config.init(&device).map(&mut Randomise);
+    let mut model = config.init(&device).map(&mut Noise {
+        std: 0.02,
+        replace: false,
+    });
     let fixed = fixed_batch(&config, &device);
     let weights = LossWeights::default();
     let mut optim = AdamWConfig::new()

@@ -2,7 +2,7 @@
 //! where the masks say, f_4D starts as f_v, every parameter has one group, and a frozen group
 //! receives no gradient.
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::fusion::Observation;
@@ -10,24 +10,16 @@ use stpi_model::groups::{ALL_GROUPS, Group, parameter_table, set_trainable};
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
 
-/// Random weights everywhere except W_F, so that zero-initialised layers (adaRMS) hide nothing.
-struct Randomise;
+mod support;
 
-impl ModuleMapper for Randomise {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let noise = Tensor::random(
-            tensor.shape(),
-            Distribution::Normal(0.0, 0.3),
-            &tensor.device(),
-        );
-        Param::from_mapped_value(id, noise, mapper)
-    }
-}
+use support::Noise;
 
 fn model(config: &StPiConfig, device: &Device) -> StPi {
     config.validate().expect("valid config");
-    config.init(device).map(&mut Randomise)
+    config.init(device).map(&mut Noise {
+        std: 0.3,
+        replace: true,
+    })
 }
 
 const BATCH: usize = 2;
