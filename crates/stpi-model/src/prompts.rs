@@ -382,55 +382,65 @@ mod tests {
         assert_eq!(rule_matrix(PromptMask::Causal), table(&CAUSAL));
     }
 
+    /// The same table under `bidirectional`: every block sees every other block.
+    const BIDIRECTIONAL: [&str; 22] = [
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 1100 1111 1111 00 00 00",
+        "1111 1100 1111 1111 00 00 00",
+        "1111 1110 1111 1111 00 00 00",
+        "1111 1101 1111 1111 00 00 00",
+        "1111 1111 1100 1111 00 00 00",
+        "1111 1111 1100 1111 00 00 00",
+        "1111 1111 1110 1111 00 00 00",
+        "1111 1111 1101 1111 00 00 00",
+        "1111 1111 1111 1100 00 00 00",
+        "1111 1111 1111 1100 00 00 00",
+        "1111 1111 1111 1110 00 00 00",
+        "1111 1111 1111 1101 00 00 00",
+        "1111 1100 1111 1111 10 00 00",
+        "1111 1100 1111 1111 11 00 00",
+        "1111 1111 1100 1111 00 10 00",
+        "1111 1111 1100 1111 00 11 00",
+        "1111 1111 1111 1100 00 00 10",
+        "1111 1111 1111 1100 00 00 11",
+    ];
+
+    /// And under `none`: no block sees another.
+    const NONE: [&str; 22] = [
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 0000 0000 0000 00 00 00",
+        "1111 1100 0000 0000 00 00 00",
+        "1111 1100 0000 0000 00 00 00",
+        "1111 1110 0000 0000 00 00 00",
+        "1111 1101 0000 0000 00 00 00",
+        "1111 0000 1100 0000 00 00 00",
+        "1111 0000 1100 0000 00 00 00",
+        "1111 0000 1110 0000 00 00 00",
+        "1111 0000 1101 0000 00 00 00",
+        "1111 0000 0000 1100 00 00 00",
+        "1111 0000 0000 1100 00 00 00",
+        "1111 0000 0000 1110 00 00 00",
+        "1111 0000 0000 1101 00 00 00",
+        "1111 1100 0000 0000 10 00 00",
+        "1111 1100 0000 0000 11 00 00",
+        "1111 0000 1100 0000 00 10 00",
+        "1111 0000 1100 0000 00 11 00",
+        "1111 0000 0000 1100 00 00 10",
+        "1111 0000 0000 1100 00 00 11",
+    ];
+
     #[test]
-    fn bidirectional_and_none_differ_from_causal_only_between_blocks() {
-        let causal = table(&CAUSAL);
-        for mode in [PromptMask::Bidirectional, PromptMask::None] {
-            let got = rule_matrix(mode);
-            for q in 0..LAYOUT.len() {
-                for k in 0..LAYOUT.len() {
-                    let expected = match (LAYOUT.slot(q), LAYOUT.slot(k)) {
-                        (Slot::Observation(_) | Slot::Instruction(_), _) => causal[q][k],
-                        (
-                            qs,
-                            Slot::Semantic { prompt: j, .. } | Slot::Spatial(j) | Slot::Temporal(j),
-                        ) => {
-                            let k_own = match qs {
-                                Slot::Semantic { prompt, .. }
-                                | Slot::Spatial(prompt)
-                                | Slot::Temporal(prompt)
-                                | Slot::Caption { prompt, .. } => prompt,
-                                _ => unreachable!(),
-                            };
-                            if j == k_own {
-                                causal[q][k]
-                            } else {
-                                mode.inter(k_own, j)
-                            }
-                        }
-                        _ => causal[q][k],
-                    };
-                    assert_eq!(
-                        got[q][k],
-                        expected,
-                        "{mode:?} q={:?} k={:?}",
-                        LAYOUT.slot(q),
-                        LAYOUT.slot(k)
-                    );
-                }
-            }
-        }
-        // Spot checks against the SPEC wording.
-        let bidi = rule_matrix(PromptMask::Bidirectional);
-        assert!(
-            bidi[LAYOUT.semantic_index(0, 0)][LAYOUT.temporal_index(2)],
-            "block 1 sees block 3"
+    fn bidirectional_and_none_masks_match_their_tables_cell_by_cell() {
+        assert_eq!(
+            rule_matrix(PromptMask::Bidirectional),
+            table(&BIDIRECTIONAL)
         );
-        let none = rule_matrix(PromptMask::None);
-        assert!(
-            !none[LAYOUT.semantic_index(2, 0)][LAYOUT.semantic_index(0, 1)],
-            "no inter-block attention"
-        );
+        assert_eq!(rule_matrix(PromptMask::None), table(&NONE));
     }
 
     #[test]
