@@ -112,7 +112,14 @@ impl GemmaConfig {
         let field = |name: &str| crate::hf_config::usize_field(json, name, source);
         let heads = field("num_attention_heads")?;
         let width = field("hidden_size")?;
-        Ok(Self {
+        if heads == 0 {
+            return Err(ModelError::HfConfig {
+                source_name: source.to_string(),
+                field: "num_attention_heads".into(),
+                message: "must be at least 1".into(),
+            });
+        }
+        let config = Self {
             width,
             depth: field("num_hidden_layers")?,
             mlp_width: field("intermediate_size")?,
@@ -127,7 +134,9 @@ impl GemmaConfig {
                 .unwrap_or_else(default_rms_eps),
             rope_theta: crate::hf_config::optional_f64(json, "rope_theta", source)?
                 .unwrap_or_else(default_rope_theta),
-        })
+        };
+        config.validate()?;
+        Ok(config)
     }
 
     /// Rejects sizes the attention cannot use, naming the field.

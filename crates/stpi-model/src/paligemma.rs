@@ -41,11 +41,18 @@ impl PaliGemmaConfig {
             Some(id) => id,
             None => hf_config::usize_field(json, "image_token_index", source)?,
         };
-        Ok(Self {
+        let config = Self {
             vision,
             llm,
             image_token_id,
-        })
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<(), ModelError> {
+        self.vision.validate()?;
+        self.llm.validate()
     }
 
     pub fn init(&self, device: &Device) -> PaliGemma {

@@ -37,7 +37,7 @@ impl Pi05Config {
     }
 
     pub fn validate(&self) -> Result<(), ModelError> {
-        self.paligemma.llm.validate()?;
+        self.paligemma.validate()?;
         self.expert.validate()?;
         check_compatible(&self.paligemma.llm, &self.expert)?;
         if self.expert.adarms_cond_width != Some(self.expert.width) {

@@ -129,6 +129,7 @@ pub fn import(
                     PaliGemmaConfig::from_hf(&json, &path.display().to_string())?
                 }
             };
+            config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::PaliGemma(Box::new(model)), report)
         }
@@ -166,6 +167,7 @@ pub fn import(
                     }
                 }
             };
+            config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Dinov2(Box::new(model)), report)
         }
@@ -177,6 +179,7 @@ pub fn import(
                     GemmaConfig::from_hf(&json, &path.display().to_string())?
                 }
             };
+            config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Gemma(Box::new(model)), report)
         }
@@ -188,6 +191,7 @@ pub fn import(
                     SiglipConfig::from_hf(&json, &path.display().to_string())?
                 }
             };
+            config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Siglip(Box::new(model)), report)
         }
