@@ -278,8 +278,13 @@ fn check_scannet(ds: &ScanNetDataset, progress: &ProgressBar, report: &mut Repor
             report.problems.push(e);
         }
         for frame in &scene.frames {
-            let decoded = crate::error::read_file(&frame.depth)
-                .and_then(|b| decode_depth_u16(&Location::at(&frame.depth), &b, 1000.0));
+            let decoded = crate::error::read_file(&frame.depth).and_then(|b| {
+                decode_depth_u16(
+                    &Location::at(&frame.depth),
+                    &b,
+                    crate::scannet::SENS_DEPTH_SHIFT,
+                )
+            });
             if let Err(e) = decoded {
                 report.problems.push(e);
             }

@@ -40,11 +40,24 @@ impl FrameSource {
     }
 }
 
+/// Depth images taken with a view's colour frames, one per frame, and the unit they store.
+/// Resolution and intrinsics may differ from the colour frames (ScanNet: 640×480 depth beside
+/// 1296×968 colour), so they are handed out as they are, not resampled.
+#[derive(Debug, Clone)]
+pub struct DepthSource {
+    pub frames: FrameSource,
+    /// Stored units per metre: 1000 for the 16-bit millimetre PNGs of ScanNet's SensReader
+    /// export.
+    pub units_per_metre: f32,
+}
+
 #[derive(Debug, Clone)]
 pub struct View {
     /// The dataset's own name for the camera (`observation/wrist_image_left`, `color`, …).
     pub name: String,
     pub frames: FrameSource,
+    /// Depth for this camera, where the dataset records it.
+    pub depth: Option<DepthSource>,
 }
 
 #[derive(Debug, Clone)]
@@ -113,12 +126,18 @@ impl Episode {
             }
         }
         for view in &self.views {
-            if view.frames.len() != n {
-                errors.push(DataError::invalid(
-                    self.at().field(view.name.clone()),
-                    format!("{n} frames"),
-                    format!("{}", view.frames.len()),
-                ));
+            let depth = view.depth.as_ref().map(|d| d.frames.len());
+            for (field, len) in [
+                (view.name.clone(), Some(view.frames.len())),
+                (format!("{} depth", view.name), depth),
+            ] {
+                if let Some(len) = len.filter(|&len| len != n) {
+                    errors.push(DataError::invalid(
+                        self.at().field(field),
+                        format!("{n} frames"),
+                        format!("{len}"),
+                    ));
+                }
             }
         }
         for (i, w) in self.timestamps.windows(2).enumerate() {
@@ -188,6 +207,7 @@ pub(crate) mod tests {
             views: vec![View {
                 name: "cam".into(),
                 frames: FrameSource::Encoded(vec![Vec::new(); n]),
+                depth: None,
             }],
         }
     }
@@ -204,8 +224,16 @@ pub(crate) mod tests {
         ep.gripper[5] = f64::INFINITY;
         ep.timestamps[7] = 0.0;
         ep.views[0].frames = FrameSource::Encoded(vec![Vec::new(); 9]);
+        ep.views[0].depth = Some(DepthSource {
+            frames: FrameSource::Encoded(vec![Vec::new(); 11]),
+            units_per_metre: 1000.0,
+        });
         let msgs: Vec<String> = ep.validate().iter().map(|e| e.to_string()).collect();
-        assert_eq!(msgs.len(), 4, "{msgs:#?}");
+        assert_eq!(msgs.len(), 5, "{msgs:#?}");
+        assert!(
+            msgs.iter()
+                .any(|m| m.contains("field `cam depth`: expected 10 frames, found 11"))
+        );
         assert!(msgs.iter().any(|m| m.contains("frame 3, field `ee_pose`")));
         assert!(msgs.iter().any(|m| m.contains("frame 5, field `gripper`")));
         assert!(

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crate::episode::FrameSource;
+use crate::episode::{DepthSource, FrameSource};
 use crate::error::{DataError, Location, Result, read_file};
 use crate::video::VideoFile;
 
@@ -174,6 +174,45 @@ pub fn frames_rgb(source: &FrameSource, at: &Location, indices: &[usize]) -> Res
                 .collect::<Result<Vec<f64>>>()?;
             VideoFile::open(path)?.decode_at(&wanted)
         }
+    }
+}
+
+/// Decodes depth frames `indices` of a view into metres, in the order asked.
+pub fn frames_depth(
+    source: &DepthSource,
+    at: &Location,
+    indices: &[usize],
+) -> Result<Vec<DepthMap>> {
+    let frames = &source.frames;
+    let missing = |i: usize| {
+        DataError::invalid(
+            at.clone().frame(i),
+            format!("a depth frame below {}", frames.len()),
+            i.to_string(),
+        )
+    };
+    let scale = source.units_per_metre;
+    match frames {
+        FrameSource::Encoded(bytes) => indices
+            .iter()
+            .map(|&i| {
+                let at = at.clone().frame(i);
+                decode_depth_u16(&at, bytes.get(i).ok_or_else(|| missing(i))?, scale)
+            })
+            .collect(),
+        FrameSource::Files(files) => indices
+            .iter()
+            .map(|&i| {
+                let path: &Path = files.get(i).ok_or_else(|| missing(i))?;
+                decode_depth_u16(&Location::at(path), &read_file(path)?, scale)
+            })
+            .collect(),
+        // LeRobot stores depth video as 12-bit HEVC, which the AV1-only decoder cannot read.
+        FrameSource::Video { path, .. } => Err(DataError::Unsupported {
+            at: Box::new(Location::at(path)),
+            what: "depth video".into(),
+            hint: " (only 16-bit PNG depth frames are read)".into(),
+        }),
     }
 }
 

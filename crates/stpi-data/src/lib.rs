@@ -10,8 +10,10 @@
 //! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
-//!   [`normalize`] (norm_stats.json); [`config`] reads it all from TOML;
-//! - the `stpi-data` tool: [`check`], plus `sample` and `stats` in `main.rs`.
+//!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
+//!   [`config`] reads it all from TOML;
+//! - the `stpi-data` tool: [`check`], [`preview`] (contact sheets), plus `sample` and `stats`
+//!   in `main.rs`.
 
 pub mod actions;
 pub mod check;
@@ -25,6 +27,7 @@ pub mod loader;
 pub mod normalize;
 pub mod ply;
 pub mod preprocess;
+pub mod preview;
 pub mod rlds;
 pub mod sample;
 pub mod scannet;
@@ -32,6 +35,7 @@ pub mod sidecar;
 pub mod source;
 pub mod tf_example;
 pub mod tfrecord;
+pub mod tokenize;
 pub mod video;
 
 pub use error::{DataError, EpisodeKey, Location, Result};

@@ -8,7 +8,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use stpi_data::check::{check, detect};
 use stpi_data::config::DataConfig;
+use stpi_data::loader::{LoaderConfig, Mixture};
 use stpi_data::normalize::{DimStats, NormStats, action_rows};
+use stpi_data::preview::{render, write_png};
+use stpi_data::sample::SampleConfig;
+use stpi_data::source::SampleSource;
 use stpi_data::{DataError, Location};
 
 #[derive(Parser)]
@@ -23,7 +27,8 @@ use stpi_data::{DataError, Location};
         Typical use:\n  \
         stpi-data check datasets/lerobot_v30_star\n  \
         stpi-data sample configs/data.toml --index 0 --json\n  \
-        stpi-data stats configs/data.toml --out norm_stats.json"
+        stpi-data stats configs/data.toml --out norm_stats.json\n  \
+        stpi-data preview datasets/lerobot_v30_star --index 5 --out sheet.png"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -65,6 +70,23 @@ enum Command {
         #[arg(long, default_value = "norm_stats.json")]
         out: PathBuf,
     },
+    /// Draw one sample as a PNG contact sheet: rows are the window frames oldest → current,
+    /// columns the views, each frame letterboxed as the model sees it, under a header with the
+    /// instruction and the current sub-task.
+    Preview {
+        /// A dataset folder (as for `check`), or a TOML data config (a `.toml` file), whose
+        /// [sample] and [loader] settings then give the window, views and tile size.
+        dataset: PathBuf,
+        /// Sample number, counting a config's sources one after another in file order.
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        /// Where to write the PNG.
+        #[arg(long, default_value = "sheet.png")]
+        out: PathBuf,
+        /// Tile side in pixels (default: the config's image_size, else 224).
+        #[arg(long)]
+        tile: Option<u32>,
+    },
 }
 
 fn progress(message: &str) -> ProgressBar {
@@ -105,49 +127,16 @@ fn run_check(path: &Path, is_config: bool) -> Result<bool, DataError> {
     Ok(clean)
 }
 
-fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
-    let config = DataConfig::read(path)?;
-    let mixture = config.open_sources(path)?;
+/// The source holding sample `index` of a mixture, and the index within it.
+fn locate<'a>(
+    mixture: &'a Mixture,
+    index: usize,
+    path: &Path,
+) -> Result<(&'a dyn SampleSource, usize), DataError> {
     let mut rest = index;
     for (source, _) in &mixture.sources {
         if rest < source.len() {
-            let (sample, _) = source.sample(rest, &config.sample)?;
-            if json {
-                let text = serde_json::to_string_pretty(&sample)
-                    .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
-                println!("{text}");
-                return Ok(());
-            }
-            println!("dataset      {}", source.root().display());
-            println!("episode      {}  frame {}", sample.episode, sample.frame);
-            println!("instruction  {:?}", sample.instruction);
-            println!(
-                "window       frames {:?}  t {:?} s",
-                sample.window_frames, sample.timestamps
-            );
-            for (k, p) in sample.prompts.iter().enumerate() {
-                match p.valid {
-                    false => println!("prompt {}     (padding)", k + 1),
-                    true => println!(
-                        "prompt {}     {:?}  target {:?} mask {:?}  duration {:.3} s{}",
-                        k + 1,
-                        p.description,
-                        p.spatial,
-                        p.spatial_mask,
-                        p.duration_s,
-                        if p.duration_mask { "" } else { " (masked)" }
-                    ),
-                }
-            }
-            let dim = config.sample.action_dim;
-            for (h, valid) in sample.actions.step_mask.iter().enumerate() {
-                let row = &sample.actions.values[h * dim..h * dim + 8];
-                match valid {
-                    true => println!("action {h:<3}   {row:?}"),
-                    false => println!("action {h:<3}   (masked)"),
-                }
-            }
-            return Ok(());
+            return Ok((source.as_ref(), rest));
         }
         rest -= source.len();
     }
@@ -156,6 +145,81 @@ fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
         format!("a sample below {}", index - rest),
         index.to_string(),
     ))
+}
+
+fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
+    let config = DataConfig::read(path)?;
+    let mixture = config.open_sources(path)?;
+    let (source, i) = locate(&mixture, index, path)?;
+    let (sample, _) = source.sample(i, &config.sample)?;
+    if json {
+        let text = serde_json::to_string_pretty(&sample)
+            .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+        println!("{text}");
+        return Ok(());
+    }
+    println!("dataset      {}", source.root().display());
+    println!("episode      {}  frame {}", sample.episode, sample.frame);
+    println!("instruction  {:?}", sample.instruction);
+    println!(
+        "window       frames {:?}  t {:?} s",
+        sample.window_frames, sample.timestamps
+    );
+    for (k, p) in sample.prompts.iter().enumerate() {
+        match p.valid {
+            false => println!("prompt {}     (padding)", k + 1),
+            true => println!(
+                "prompt {}     {:?}  target {:?} mask {:?}  duration {:.3} s{}",
+                k + 1,
+                p.description,
+                p.spatial,
+                p.spatial_mask,
+                p.duration_s,
+                if p.duration_mask { "" } else { " (masked)" }
+            ),
+        }
+    }
+    let dim = config.sample.action_dim;
+    for (h, valid) in sample.actions.step_mask.iter().enumerate() {
+        let row = &sample.actions.values[h * dim..h * dim + 8];
+        match valid {
+            true => println!("action {h:<3}   {row:?}"),
+            false => println!("action {h:<3}   (masked)"),
+        }
+    }
+    Ok(())
+}
+
+fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Result<(), DataError> {
+    let is_config = path.extension().is_some_and(|e| e == "toml");
+    let (mixture, sample_config, loader) = if is_config {
+        let config = DataConfig::read(path)?;
+        (config.open_sources(path)?, config.sample, config.loader)
+    } else {
+        let source = detect(path)?.open()?;
+        let mixture = Mixture {
+            sources: vec![(source, 1.0)],
+        };
+        // A bare dataset shows every view it has.
+        let loader = LoaderConfig {
+            views: usize::MAX,
+            ..LoaderConfig::default()
+        };
+        (mixture, SampleConfig::paper(), loader)
+    };
+    let tile = tile.unwrap_or(loader.image_size);
+    if tile == 0 {
+        return Err(DataError::invalid(
+            Location::at(path).field("--tile"),
+            "a tile of at least 1 pixel",
+            "0",
+        ));
+    }
+    let (source, i) = locate(&mixture, index, path)?;
+    let sheet = render(source, i, &sample_config, loader.views, tile)?;
+    write_png(out, &sheet)?;
+    println!("wrote {} ({}x{})", out.display(), sheet.width, sheet.height);
+    Ok(())
 }
 
 const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper", "dt"];
@@ -203,6 +267,12 @@ fn main() -> ExitCode {
             json,
         } => run_sample(&config, index, json).map(|()| true),
         Command::Stats { config, out } => run_stats(&config, &out).map(|()| true),
+        Command::Preview {
+            dataset,
+            index,
+            out,
+            tile,
+        } => run_preview(&dataset, index, &out, tile).map(|()| true),
     };
     match result {
         Ok(true) => ExitCode::SUCCESS,

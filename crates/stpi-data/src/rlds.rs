@@ -192,6 +192,7 @@ pub fn episode_from_example(
             Ok(View {
                 name: name.clone(),
                 frames: FrameSource::Encoded(features.bytes(name, steps)?.to_vec()),
+                depth: None,
             })
         })
         .collect::<Result<_>>()?;

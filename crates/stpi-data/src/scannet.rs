@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::actions::ActionChunk;
-use crate::episode::{Episode, FrameSource, View};
+use crate::episode::{DepthSource, Episode, FrameSource, View};
 use crate::error::{DataError, EpisodeKey, Location, Result, parse_json, read_file, read_text};
 use crate::geometry::{IDENTITY4, Mat4, Vec3, mat4_mul, rigid_inverse, transform_point};
 use crate::image_io::decode_rgb;
@@ -321,6 +321,9 @@ fn compute_boxes(
     Ok(boxes)
 }
 
+/// SensReader's `depth_shift`: exported depth PNGs hold millimetres.
+pub const SENS_DEPTH_SHIFT: f32 = 1000.0;
+
 /// One exported RGB-D frame with a finite pose.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraFrame {
@@ -515,6 +518,12 @@ impl ScanNetScene {
             views: vec![View {
                 name: "color".into(),
                 frames: FrameSource::Files(self.frames.iter().map(|f| f.color.clone()).collect()),
+                depth: Some(DepthSource {
+                    frames: FrameSource::Files(
+                        self.frames.iter().map(|f| f.depth.clone()).collect(),
+                    ),
+                    units_per_metre: SENS_DEPTH_SHIFT,
+                }),
             }],
         }
     }

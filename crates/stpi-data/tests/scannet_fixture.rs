@@ -3,9 +3,11 @@
 
 use std::path::PathBuf;
 
-use stpi_data::EpisodeKey;
+use stpi_data::episode::DepthSource;
+use stpi_data::image_io::frames_depth;
 use stpi_data::sample::SampleConfig;
 use stpi_data::scannet::{ScanNetConfig, ScanNetDataset};
+use stpi_data::{EpisodeKey, Location};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets/scannet")
@@ -95,4 +97,51 @@ fn samples_cover_visible_described_objects() {
     assert!(!p.duration_mask);
     assert!(!s.prompts[1].valid && !s.prompts[2].valid);
     assert_eq!(s.actions.step_mask, [false; 4]);
+}
+
+#[test]
+fn depth_frames_are_read_in_metres() {
+    let ds = open();
+    let scene = &ds.scenes["scene0000_00"];
+    let episode = scene.episode(ds.config.fps, "");
+    assert!(episode.validate().is_empty());
+    let depth = episode.views[0]
+        .depth
+        .as_ref()
+        .expect("ScanNet views carry depth");
+    // The script writes 3500 mm for frame 0 and 4500 mm for frame 2 (position 1: frame 1 has a
+    // non-finite pose and is dropped) at 32×24: the camera-to-chair distances of its docstring.
+    let maps = frames_depth(depth, &Location::at(&scene.scan_dir), &[1, 0]).unwrap();
+    assert_eq!(maps.len(), 2);
+    for (map, metres) in maps.iter().zip([4.5f32, 3.5]) {
+        assert_eq!((map.width, map.height), (32, 24));
+        assert!(
+            map.metres.iter().all(|&d| (d - metres).abs() < 1e-6),
+            "{metres} m"
+        );
+    }
+    let err = frames_depth(depth, &Location::at(&scene.scan_dir), &[2])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("frame 2: expected a depth frame below 2"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_colour_image_as_depth_is_named() {
+    let ds = open();
+    let scene = &ds.scenes["scene0000_00"];
+    let episode = scene.episode(ds.config.fps, "");
+    // The colour frames given as depth: 8-bit JPEGs, so the error names the file.
+    let wrong = DepthSource {
+        frames: episode.views[0].frames.clone(),
+        units_per_metre: 1000.0,
+    };
+    let err = frames_depth(&wrong, &Location::at(&scene.scan_dir), &[0])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("color/0.jpg"), "{err}");
+    assert!(err.contains("16-bit single-channel depth"), "{err}");
 }

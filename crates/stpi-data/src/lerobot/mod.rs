@@ -402,6 +402,7 @@ impl LeRobotDataset {
             views.push(View {
                 name: name.clone(),
                 frames,
+                depth: None,
             });
         }
 
