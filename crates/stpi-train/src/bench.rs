@@ -30,8 +30,25 @@ pub struct Timing {
     pub peak_rss_mb: Option<f64>,
 }
 
+impl GemmaCase {
+    /// The decoder being timed: embeddings in, no vocabulary, plain norms.
+    pub fn config(&self) -> GemmaConfig {
+        GemmaConfig {
+            width: self.width,
+            depth: self.depth,
+            mlp_width: self.mlp,
+            heads: self.heads,
+            kv_heads: self.kv_heads,
+            head_dim: self.head_dim,
+            vocab_size: None,
+            adarms_cond_width: None,
+            ..GemmaConfig::tiny()
+        }
+    }
+}
+
 /// Forward + backward of `case` on `device` (made autodiff here), `warmup` untimed steps then
-/// `iters` timed ones. Each step builds its inputs outside the timed region.
+/// `iters` (≥ 1) timed ones. Each step builds its inputs outside the timed region.
 pub fn gemma_forward_backward(
     case: &GemmaCase,
     device: &Device,
@@ -39,18 +56,7 @@ pub fn gemma_forward_backward(
     iters: usize,
 ) -> Timing {
     let device = device.clone().autodiff();
-    let config = GemmaConfig {
-        width: case.width,
-        depth: case.depth,
-        mlp_width: case.mlp,
-        heads: case.heads,
-        kv_heads: case.kv_heads,
-        head_dim: case.head_dim,
-        vocab_size: None,
-        adarms_cond_width: None,
-        ..GemmaConfig::tiny()
-    };
-    let model = config.init(&device);
+    let model = case.config().init(&device);
     let visible = causal_visibility(case.batch, case.seq, &device);
     let positions = Tensor::<1, Int>::arange(0..case.seq as i64, &device)
         .unsqueeze::<2>()

@@ -69,12 +69,6 @@ fn main() {
             warmup,
             iters,
         } => {
-            if iters == 0 || kv_heads == 0 || heads % kv_heads != 0 || head_dim % 2 != 0 {
-                eprintln!(
-                    "error: need --iters ≥ 1, --kv-heads dividing --heads, and an even --head-dim"
-                );
-                std::process::exit(2);
-            }
             let case = GemmaCase {
                 width,
                 depth,
@@ -85,6 +79,14 @@ fn main() {
                 seq,
                 batch,
             };
+            if let Err(e) = case.config().validate() {
+                eprintln!("error: {e}");
+                std::process::exit(2);
+            }
+            if iters == 0 || seq == 0 || batch == 0 {
+                eprintln!("error: --iters, --seq and --batch must be at least 1");
+                std::process::exit(2);
+            }
             let timing = gemma_forward_backward(&case, &device, warmup, iters);
             let report = serde_json::json!({
                 "impl": "stpi-burn",
