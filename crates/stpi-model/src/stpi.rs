@@ -272,6 +272,7 @@ pub struct Observations {
 }
 
 /// The VLM's text inputs and every slot's validity (host values, row-major).
+#[derive(Clone, Debug)]
 pub struct TextInputs {
     /// [batch, instruction_tokens]
     pub instruction_ids: Tensor<2, Int>,

@@ -77,12 +77,7 @@ fn fixed_batch(config: &StPiConfig, device: &Device) -> Fixed {
 /// Every loss component for one batch, at flow times `tau` with noise `noise`.
 fn losses(m: &StPi, f: &Fixed, tau: &[f32], noise: Tensor<3>) -> [Tensor<1>; 4] {
     let device = noise.device();
-    let text = TextInputs {
-        instruction_ids: f.text.instruction_ids.clone(),
-        caption_ids: f.text.caption_ids.clone(),
-        prefix_valid: f.text.prefix_valid.clone(),
-        caption_valid: f.text.caption_valid.clone(),
-    };
+    let text = f.text.clone();
     let plan = m.plan(&f.obs, text);
     let readout = m.readout(&plan);
     let [b, k, c, vocab] = readout.caption_logits.dims();
@@ -161,12 +156,7 @@ fn a_tiny_st_pi_overfits_fixed_samples() {
     let before = probe(&model, &fixed);
     let sample_error = |m: &StPi| {
         let valid = m.valid();
-        let text = TextInputs {
-            instruction_ids: fixed.text.instruction_ids.clone(),
-            caption_ids: fixed.text.caption_ids.clone(),
-            prefix_valid: fixed.text.prefix_valid.clone(),
-            caption_valid: fixed.text.caption_valid.clone(),
-        };
+        let text = fixed.text.clone();
         let plan = valid.plan(&fixed.obs, text);
         let sampled = sample_actions(&valid, &plan, 10, 99);
         (sampled - fixed.actions.clone())

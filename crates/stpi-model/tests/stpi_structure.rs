@@ -75,15 +75,6 @@ fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
     )
 }
 
-fn clone_text(t: &TextInputs) -> TextInputs {
-    TextInputs {
-        instruction_ids: t.instruction_ids.clone(),
-        caption_ids: t.caption_ids.clone(),
-        prefix_valid: t.prefix_valid.clone(),
-        caption_valid: t.caption_valid.clone(),
-    }
-}
-
 /// Hidden states of sequence slots `range`, as host values.
 fn rows(hidden: &Tensor<3>, start: usize, len: usize) -> TensorData {
     hidden.clone().narrow(1, start, len).into_data()
@@ -140,10 +131,10 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
     let (obs, text) = inputs(&config, &device);
     let block = |k: usize| (layout.semantic_index(k, 0), config.shape.semantic + 2);
 
-    let a = base.plan(&obs, clone_text(&text)).hidden;
+    let a = base.plan(&obs, text.clone()).hidden;
     let mut changed = base.clone();
     changed.prompts.semantic = perturb(&changed.prompts.semantic, 1, 0); // the last block's queries
-    let b = changed.plan(&obs, clone_text(&text)).hidden;
+    let b = changed.plan(&obs, text.clone()).hidden;
     let (s0, l0) = block(0);
     let (s1, l1) = block(1);
     assert_eq!(
@@ -161,9 +152,9 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
     for (mode, sees) in [(PromptMask::Bidirectional, true), (PromptMask::None, false)] {
         let mut m = base.clone();
         m.config.prompt_mask = mode;
-        let a = m.plan(&obs, clone_text(&text)).hidden;
+        let a = m.plan(&obs, text.clone()).hidden;
         m.prompts.semantic = perturb(&m.prompts.semantic, 1, 0);
-        let b = m.plan(&obs, clone_text(&text)).hidden;
+        let b = m.plan(&obs, text.clone()).hidden;
         assert_eq!(
             differs(&rows(&a, s0, l0), &rows(&b, s0, l0)),
             sees,
@@ -179,8 +170,8 @@ fn captions_are_seen_only_by_later_tokens_of_their_own_caption() {
     let layout = config.layout();
     let m = model(&config, &device);
     let (obs, text) = inputs(&config, &device);
-    let a = m.plan(&obs, clone_text(&text)).hidden;
-    let mut other = clone_text(&text);
+    let a = m.plan(&obs, text.clone()).hidden;
+    let mut other = text.clone();
     // Change caption 1's second token.
     let c = config.shape.caption_tokens;
     let mut ids: Vec<i64> = other
@@ -233,7 +224,7 @@ fn generators_read_only_their_own_prompt_token() {
         let mut m = model(&config, &device);
         m.config.generators = generators;
         let v = |m: &StPi| {
-            m.velocity(&m.plan(&obs, clone_text(&text)), noisy.clone(), &tau)
+            m.velocity(&m.plan(&obs, text.clone()), noisy.clone(), &tau)
                 .into_data()
         };
         let a = v(&m);
@@ -279,7 +270,7 @@ fn the_temporal_generator_is_causal_over_action_steps() {
     {
         let mut m = model(&config, &device);
         m.config.generators = generators;
-        let plan = m.plan(&obs, clone_text(&text));
+        let plan = m.plan(&obs, text.clone());
         let a = m
             .velocity(&plan, noisy.clone(), &[0.5, 0.5])
             .narrow(1, 0, h - 1)
