@@ -13,9 +13,13 @@
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
 //!   [`config`] reads it all from TOML;
 //! - the `stpi-data` tool: [`check`], [`preview`] (contact sheets), plus `sample` and `stats`
-//!   in `main.rs`.
+//!   in `main.rs`;
+//! - for the trainer: [`plot`] (loss curves from metrics.jsonl as a PNG);
+//! - `canvas` (private): the 5×7 bitmap font and pixel, text and line drawing that `preview`
+//!   and `plot` share.
 
 pub mod actions;
+mod canvas;
 pub mod check;
 pub mod config;
 pub mod episode;
@@ -25,6 +29,7 @@ pub mod image_io;
 pub mod lerobot;
 pub mod loader;
 pub mod normalize;
+pub mod plot;
 pub mod ply;
 pub mod preprocess;
 pub mod preview;

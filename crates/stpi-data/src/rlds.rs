@@ -15,7 +15,7 @@ use crate::tfrecord::TfRecordFile;
 
 /// Which features make an episode. The defaults are DROID's; other RLDS datasets with the same
 /// flattened layout differ only in these names.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RldsConfig {
     /// DROID records at 15 Hz and RLDS stores no timestamps, so t_i = i / fps.

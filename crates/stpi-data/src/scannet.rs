@@ -24,7 +24,7 @@ use crate::sample::{PromptTarget, Sample, SampleConfig};
 const EXCLUDED_NYU40: [u32; 4] = [0, 1, 2, 22];
 
 /// Where the parts of a ScanNet + ScanRefer dataset are, relative to its root.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ScanNetConfig {
     /// Holds `<scene_id>/` folders as ScanNet releases them.

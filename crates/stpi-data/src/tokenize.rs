@@ -106,6 +106,12 @@ impl TextTokenizer {
         &self.path
     }
 
+    /// Ids the tokenizer can produce (added tokens included): the model's embedding table must
+    /// have at least this many rows.
+    pub fn vocab_size(&self) -> usize {
+        self.inner.get_vocab_size(true)
+    }
+
     /// The tokens of `text` alone. Special tokens are never added by the tokenizer (PaliGemma's
     /// post-processor would prepend BOS); the slots place BOS and EOS where SPEC §3.5 says.
     pub fn encode(&self, text: &str) -> Result<Vec<u32>> {

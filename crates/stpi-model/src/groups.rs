@@ -153,7 +153,10 @@ impl ModuleVisitor for Counter {
 }
 
 /// Makes exactly the parameters of `trainable` require gradients; every other parameter is
-/// frozen (no gradient, hence no optimizer state, and it never moves).
+/// frozen (no gradient, hence no optimizer state, and it never moves). On a VLM carrying LoRA
+/// adapters ([`crate::lora`]) the mapper sees each adapted weight's base (`llm`) and its factors
+/// (`llm_lora`) separately, so `[LlmLora]` trains the adapters alone and adding `Llm` would
+/// fine-tune the bases under them too.
 pub fn set_trainable<M: Module>(module: M, trainable: &[Group]) -> M {
     let mut mapper = Trainable {
         path: Vec::new(),

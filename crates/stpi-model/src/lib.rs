@@ -16,6 +16,7 @@ pub mod hf_config;
 pub mod import;
 pub mod interpolate;
 pub mod layer_norm;
+pub mod lora;
 pub mod mixture;
 pub mod paligemma;
 pub mod pi05;

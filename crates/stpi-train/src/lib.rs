@@ -1,8 +1,22 @@
-//! The ST-π trainer and its tools: configs, the stage recipe, device selection, weight
-//! conversion, benchmarks.
+//! The ST-π trainer and its tools.
+//!
+//! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
+//!   [`train`] (the loop), [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a
+//!   batch), [`optimizer`] (AdamW, global-norm clipping), [`schedule`] (warmup + cosine),
+//!   [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
+//!   [`table`] (the per-group parameter table);
+//! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`].
 
+pub mod batch;
 pub mod bench;
+pub mod checkpoint;
 pub mod config;
 pub mod convert;
 pub mod device;
+pub mod metrics;
+pub mod objective;
+pub mod optimizer;
+pub mod schedule;
 pub mod stage;
+pub mod table;
+pub mod train;

@@ -3,6 +3,7 @@
 
 use std::fmt;
 
+use stpi_losses::LossWeights;
 use stpi_model::groups::Group;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -18,16 +19,44 @@ pub enum Stage {
 }
 
 impl Stage {
-    /// Parses `--stage` / the config's `stage`: 1, 2 (= 2a), 2a, 2b or 3.
+    /// Parses a phase's `recipe`: 1, 2a, 2b or 3.
     pub fn parse(text: &str) -> Result<Self, String> {
         match text {
             "1" => Ok(Stage::RepresentationAlignment),
-            "2" | "2a" => Ok(Stage::BehaviourPlanning),
+            "2a" => Ok(Stage::BehaviourPlanning),
             "2b" => Ok(Stage::TemporalPlanning),
             "3" => Ok(Stage::RoboticFineTuning),
-            other => Err(format!(
-                "unknown stage `{other}`; expected 1, 2, 2a, 2b or 3"
-            )),
+            other => Err(format!("unknown recipe `{other}`; expected 1, 2a, 2b or 3")),
+        }
+    }
+
+    /// The name `parse` reads.
+    pub fn code(self) -> &'static str {
+        match self {
+            Stage::RepresentationAlignment => "1",
+            Stage::BehaviourPlanning => "2a",
+            Stage::TemporalPlanning => "2b",
+            Stage::RoboticFineTuning => "3",
+        }
+    }
+
+    /// The λ of SPEC §6; a term the stage does not train is 0, so it is not even computed.
+    pub fn loss_weights(self) -> LossWeights {
+        let vlm = |lm, spatial, temporal| LossWeights {
+            lm,
+            spatial,
+            temporal,
+            vlm: 1.0,
+            flow: 0.0,
+        };
+        match self {
+            Stage::RepresentationAlignment => vlm(0.0, 1.0, 0.0),
+            Stage::BehaviourPlanning => vlm(1.0, 5.0, 0.0),
+            Stage::TemporalPlanning => vlm(1.0, 5.0, 5.0),
+            Stage::RoboticFineTuning => LossWeights {
+                flow: 10.0,
+                ..vlm(1.0, 5.0, 5.0)
+            },
         }
     }
 

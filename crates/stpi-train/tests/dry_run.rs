@@ -61,25 +61,71 @@ fn write(name: &str, body: &str) -> PathBuf {
     path
 }
 
+/// A config that includes the smoke stage 1 config and adds `body`.
+fn over_stage1(name: &str, body: &str) -> PathBuf {
+    let base = root().join("configs/smoke/stage1.toml");
+    write(name, &format!("include = {base:?}\n{body}"))
+}
+
+fn dry(config: &Path, extra: &[&str]) -> (bool, String) {
+    let mut args = vec!["--config", config.to_str().unwrap(), "--dry-run"];
+    args.extend_from_slice(extra);
+    train(&args)
+}
+
 #[test]
-fn bad_configs_are_clear_errors() {
-    let unknown = write(
-        "unknown.toml",
-        "stage = \"1\"\n\n[model]\npreset = \"tiny\"\nlearning_rat = 3\n",
-    );
-    let (ok, text) = train(&["--config", unknown.to_str().unwrap(), "--dry-run"]);
+fn bad_configs_name_the_file_line_and_field() {
+    // Unknown key, at its line.
+    let c = over_stage1("unknown.toml", "\n[optim]\nlr = 1e-3\nlearning_rat = 3\n");
+    let (ok, text) = dry(&c, &[]);
     assert!(
         !ok && text.contains("unknown.toml:5") && text.contains("learning_rat"),
         "{text}"
     );
-
-    let preset = write("preset.toml", "stage = \"1\"\n[model]\npreset = \"huge\"\n");
-    let (ok, text) = train(&["--config", preset.to_str().unwrap(), "--dry-run"]);
+    // Wrong type.
+    let c = over_stage1("type.toml", "\n[optim]\nlr = \"fast\"\n");
+    let (ok, text) = dry(&c, &[]);
     assert!(
-        !ok && text.contains("preset.toml:3") && text.contains("huge"),
+        !ok && text.contains("type.toml:4") && text.contains("optim.lr"),
         "{text}"
     );
-
+    // Missing required field: no file sets it, so the named file is blamed.
+    let c = write(
+        "missing.toml",
+        "stage = \"1\"\n[model]\npreset = \"tiny\"\n",
+    );
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("missing.toml") && text.contains("missing field `data`"),
+        "{text}"
+    );
+    // A bad value in an included file points at that file.
+    let (ok, text) = dry(
+        &over_stage1("preset.toml", "\n[model]\npreset = \"huge\"\n"),
+        &[],
+    );
+    assert!(
+        !ok && text.contains("preset.toml:4") && text.contains("huge"),
+        "{text}"
+    );
+    // An unknown parameter group.
+    let c = over_stage1(
+        "group.toml",
+        "\n[[phases]]\nrecipe = \"1\"\nsteps = 2\ntrainable = [\"fusion\", \"decoder\"]\n",
+    );
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("phases[0].trainable[1]")
+            && text.contains("unknown parameter group `decoder`"),
+        "{text}"
+    );
+    // A recipe outside the stage, and a stage that contradicts --stage.
+    let c = over_stage1("recipe.toml", "\n[[phases]]\nrecipe = \"2b\"\nsteps = 2\n");
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("recipe.toml:4") && text.contains("not part of stage 1"),
+        "{text}"
+    );
     let (ok, text) = train(&[
         "--config",
         "configs/smoke/stage1.toml",
@@ -88,17 +134,47 @@ fn bad_configs_are_clear_errors() {
         "--dry-run",
     ]);
     assert!(
-        !ok && text.contains("stage") && text.contains("robotic fine-tuning"),
+        !ok && text.contains("stage1.toml:3") && text.contains("--stage asks for 3"),
         "{text}"
     );
+    // Out-of-range numbers.
+    let c = over_stage1("beta.toml", "\n[optim]\nlr = 1e-3\nbeta2 = 1.5\n");
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("beta.toml:5") && text.contains("optim.beta2"),
+        "{text}"
+    );
+    // LoRA trained without a [lora] table.
+    let c = over_stage1(
+        "lora.toml",
+        "\n[[phases]]\nrecipe = \"1\"\nsteps = 2\ntrainable = [\"llm_lora\"]\n",
+    );
+    let (ok, text) = dry(&c, &[]);
+    assert!(!ok && text.contains("[lora]"), "{text}");
+    // An include cycle.
+    let a = write("a.toml", "include = \"b.toml\"\n");
+    write("b.toml", "include = \"a.toml\"\n");
+    let (ok, text) = dry(&a, &[]);
+    assert!(!ok && text.contains("cycle"), "{text}");
 
     let (ok, text) = train(&["--config", "configs/absent.toml", "--dry-run"]);
     assert!(!ok && text.contains("absent.toml"), "{text}");
+}
 
-    let zero = write(
-        "zero.toml",
-        "stage = \"2b\"\n[model]\npreset = \"tiny\"\nprompts = 0\n",
+#[test]
+fn a_missing_dataset_is_a_warning_in_a_dry_run_and_an_error_in_a_run() {
+    let c = over_stage1(
+        "nodata.toml",
+        "\n[[data.sources]]\nkind = \"scannet\"\npath = \"no/such/scans\"\n",
     );
-    let (ok, text) = train(&["--config", zero.to_str().unwrap(), "--dry-run"]);
-    assert!(!ok && text.contains("shape.prompts"), "{text}");
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        ok && text.contains("warning") && text.contains("data.sources[0].path"),
+        "{text}"
+    );
+    let (ok, text) = train(&["--config", c.to_str().unwrap()]);
+    assert!(
+        !ok && text.contains("nodata.toml:5") && text.contains("no/such/scans does not exist"),
+        "{text}"
+    );
 }

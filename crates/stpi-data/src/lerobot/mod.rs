@@ -19,7 +19,7 @@ use table::Table;
 
 /// Which features play which role. Defaults are the keys of LeRobot's DROID port
 /// (`lerobot/droid_1.0.1`).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LeRobotConfig {
     /// 6 floats: x, y, z, roll, pitch, yaw (extrinsic XYZ, radians) in the robot base frame.

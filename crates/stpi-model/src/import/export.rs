@@ -3,6 +3,12 @@
 //!
 //! Linear weights are written as PyTorch stores them, [out, in], so that our files read like any
 //! other checkpoint (in Python too) and go back in through the same import path.
+//!
+//! A LoRA-adapted weight ([`crate::lora`]) is written as its frozen base under its own path, never
+//! as base + update, and its factors under `<path>.lora.a` ([rank, in]) and `<path>.lora.b`
+//! ([out, rank]), PEFT's `lora_A` / `lora_B` orientation. Burn's visitor hands us exactly that: the
+//! weight without its adapter, then the adapter's parameters one module deeper. The update's scale
+//! (`alpha / rank`) is not a tensor and is not written.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -64,10 +70,12 @@ impl ModuleVisitor for Collector {
     }
 
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        // The stored value: what the import fills back in. (The visitor never passes an adapted
+        // weight with its adapter attached, so this is also `val()`; `base()` says so.)
         let tensor = if super::is_linear_weight(&self.containers, &self.path) && D == 2 {
-            param.val().swap_dims(0, 1)
+            param.base().swap_dims(0, 1)
         } else {
-            param.val()
+            param.base()
         };
         let shape = tensor.dims().to_vec();
         let values = tensor

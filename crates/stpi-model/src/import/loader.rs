@@ -72,7 +72,10 @@ const TIED: &str = "tied to the embedding table, which the checkpoint also store
 /// Loads `checkpoint` into `module`, whose parameter paths are the layout's paths under `scope`
 /// (`""` for a whole model, `"llm."` for a bare Gemma, …). Keys routed outside `scope` are
 /// reported as ignored. Shape mismatches are errors; missing and unexpected keys are reported,
-/// and [`ImportReport::strict`] turns them into an error.
+/// and [`ImportReport::strict`] turns them into an error. A LoRA-adapted module is filled like any
+/// other: its base weights and adapter factors are separate parameters under their own paths
+/// (see [`super::export`]), so adapters a checkpoint lacks are missing and adapters a module lacks
+/// are unexpected.
 pub fn import_into<M: Module>(
     module: M,
     checkpoint: &Checkpoint,

@@ -6,6 +6,8 @@
 //! shapes and reporting what is missing or left over; [`export`] writes a module back out under
 //! its own paths.
 
+use burn::module::{LoraAdapter, Reparameterization};
+
 pub mod checkpoint;
 pub mod export;
 pub mod layout;
@@ -17,8 +19,25 @@ pub use layout::Layout;
 pub use loader::{ImportReport, import_into};
 
 /// PyTorch stores a linear map's weight as [out, in], Burn's `Linear` as [in, out]; import and
-/// export transpose exactly these parameters.
+/// export transpose exactly these parameters, and the LoRA factors on them
+/// ([`crate::lora`]). Burn's factors are `a`: [in, rank] and `b`: [rank, out] (W + s·A·B), so
+/// transposed they are written as PEFT stores `lora_A.weight` ([rank, in]) and `lora_B.weight`
+/// ([out, rank]) for W + s·B·A in PyTorch's orientation.
+///
+/// `containers[i]` is the type entered to reach `path[i]`: a factor is reached from the
+/// `Linear` through its weight, the weight's reparameterization and the adapter.
 fn is_linear_weight(containers: &[String], path: &[String]) -> bool {
-    containers.last().is_some_and(|c| c == "Struct:Linear")
-        && path.last().is_some_and(|p| p == "weight")
+    match (containers, path) {
+        ([.., linear, reparam, adapter], [.., weight, lora, factor])
+            if reparam == "Reparameterization" =>
+        {
+            linear == "Struct:Linear"
+                && adapter == "Struct:LoraAdapter"
+                && weight == "weight"
+                && lora == LoraAdapter::NAME
+                && (factor == "a" || factor == "b")
+        }
+        ([.., linear], [.., weight]) => linear == "Struct:Linear" && weight == "weight",
+        _ => false,
+    }
 }

@@ -5,54 +5,130 @@ use std::process::ExitCode;
 
 use burn::tensor::Device;
 use clap::Parser;
-use stpi_model::groups::parameter_table;
-use stpi_train::config::TrainConfig;
+use stpi_train::config::LoadedConfig;
+use stpi_train::device::DeviceChoice;
+use stpi_train::table::group_table;
+use stpi_train::train::{Outcome, ResumeFrom, TrainOptions, install_interrupt, train};
 
-/// Train ST-π in the paper's three stages from a TOML config.
+/// Train ST-π in the paper's three stages (SPEC §6) from a TOML config.
 ///
-/// `--dry-run` resolves the config and prints the model configuration and the per-group
-/// parameter table (group, parameters, trainable or frozen in the chosen stage) without
-/// allocating any weights, so it works for the paper-scale config on any machine:
+/// A run writes into its run folder (`--run-dir`, the config's `run_dir`, or
+/// runs/<config name>): checkpoints/step-NNNNNNNN/ every `checkpoint.every` steps and at the
+/// end, checkpoints/latest, metrics.jsonl (every loss term, lr, gradient norm and samples/s per
+/// step) and loss.png.
+///
+/// The three stages, chained (the smoke configs train on the fixture datasets in minutes):
+///
+///   stpi-train --config configs/smoke/stage1.toml --stage 1
+///   stpi-train --config configs/smoke/stage2.toml --stage 2 --init-from runs/smoke/stage1
+///   stpi-train --config configs/smoke/stage3.toml --stage 3 --init-from runs/smoke/stage2
+///
+/// Continue an interrupted run (Ctrl-C saves a checkpoint; a killed run resumes from its
+/// last complete one):
+///
+///   stpi-train --config configs/smoke/stage1.toml --resume
+///
+/// Check a config and see what each stage trains, without allocating the model:
 ///
 ///   stpi-train --config configs/stage1.toml --dry-run
-///   stpi-train --config configs/smoke/stage3.toml --stage 3 --dry-run
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
-    /// The run's TOML config (see configs/).
+    /// The run's TOML config (see configs/ and the README's config reference).
     #[arg(long)]
     config: PathBuf,
-    /// 1, 2 (= 2a), 2a, 2b or 3; must agree with the config's `stage`.
+    /// 1, 2 or 3; must agree with the config's `stage`.
     #[arg(long)]
     stage: Option<String>,
-    /// Print the resolved configuration and parameter table, then exit.
+    /// The run folder (default: the config's `run_dir`, else runs/<config file stem>).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Continue this run from its latest checkpoint, or from the checkpoint folder given.
+    #[arg(long, num_args = 0..=1, value_name = "CHECKPOINT")]
+    resume: Option<Option<PathBuf>>,
+    /// Start from another stage's final weights: a run folder (its latest checkpoint) or a
+    /// checkpoint folder. LoRA adapters in it are merged into the base weights.
+    #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
+    init_from: Option<PathBuf>,
+    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
+    #[arg(long, default_value = "flex")]
+    device: DeviceChoice,
+    /// Skip a batch whose loss or gradient is NaN/inf (counted and logged) instead of stopping.
+    #[arg(long)]
+    skip_nonfinite: bool,
+    /// Save a checkpoint and stop once the stage has done this many steps (resume later).
+    #[arg(long, value_name = "STEPS")]
+    stop_after: Option<u64>,
+    /// Print the resolved configuration and the per-phase parameter table, then exit.
     #[arg(long)]
     dry_run: bool,
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::FAILURE
+    let cli = Cli::parse();
+    if cli.dry_run {
+        return match dry_run(&cli) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(message) => fail(&message),
+        };
+    }
+    let device = match cli.device.device() {
+        Ok(device) => device,
+        Err(message) => return fail(&message),
+    };
+    let options = TrainOptions {
+        config: cli.config,
+        stage: cli.stage,
+        run_dir: cli.run_dir,
+        resume: cli.resume.map(|dir| match dir {
+            Some(dir) => ResumeFrom::Dir(dir),
+            None => ResumeFrom::Latest,
+        }),
+        init_from: cli.init_from,
+        device,
+        skip_nonfinite: cli.skip_nonfinite,
+        stop_after: cli.stop_after,
+    };
+    let interrupt = install_interrupt();
+    match train(&options, &interrupt) {
+        Ok(Outcome::Finished(dir)) => {
+            println!("done: {}", dir.display());
+            ExitCode::SUCCESS
         }
+        Ok(Outcome::Stopped(dir)) => {
+            println!("stopped at {}; continue with --resume", dir.display());
+            ExitCode::SUCCESS
+        }
+        Ok(Outcome::Interrupted(dir)) => {
+            println!(
+                "interrupted; saved {}; continue with --resume",
+                dir.display()
+            );
+            ExitCode::from(130)
+        }
+        Err(e) => fail(&e.to_string()),
     }
 }
 
-fn run(cli: Cli) -> Result<(), String> {
-    let config = TrainConfig::load(&cli.config).map_err(|e| e.to_string())?;
-    let stage = config
-        .stage(&cli.config, cli.stage.as_deref())
-        .map_err(|e| e.to_string())?;
-    let model_config = config.model(&cli.config).map_err(|e| e.to_string())?;
-    if !cli.dry_run {
-        return Err(
-            "only --dry-run is available in this version: the training loop is not built yet"
-                .into(),
-        );
+fn fail(message: &str) -> ExitCode {
+    eprintln!("error: {message}");
+    ExitCode::FAILURE
+}
+
+fn dry_run(cli: &Cli) -> Result<(), String> {
+    let loaded = LoadedConfig::load(&cli.config).map_err(|e| e.to_string())?;
+    loaded.validate().map_err(|e| e.to_string())?;
+    if let Err(e) = loaded.check_inputs() {
+        println!("warning: {e} (a run would stop here)");
     }
-    println!("# {} — stage {stage}", cli.config.display());
+    let stage = loaded
+        .stage(cli.stage.as_deref())
+        .map_err(|e| e.to_string())?;
+    let phases = loaded.phases(stage).map_err(|e| e.to_string())?;
+    let model_config = loaded.model().map_err(|e| e.to_string())?;
+    println!("# {} — stage {stage}, resolved", cli.config.display());
+    println!("{}", loaded.resolved_toml());
+    println!("# model");
     println!(
         "{}",
         toml::to_string_pretty(&model_config).map_err(|e| e.to_string())?
@@ -60,34 +136,19 @@ fn run(cli: Cli) -> Result<(), String> {
 
     // Parameters are lazy: building the model reads no weights and allocates none.
     let model = model_config.init(&Device::default());
-    let (table, _) = parameter_table(&model);
-    let trainable = stage.trainable();
-    println!("{:<18} {:>15}  stage", "group", "parameters");
-    let mut totals = [0usize; 2];
-    for (group, count) in table {
-        let is_trainable = trainable.contains(&group);
-        totals[usize::from(is_trainable)] += count;
+    let lora = loaded
+        .config
+        .lora
+        .map_or(0, |l| l.parameters(&model_config.llm));
+    for (i, phase) in phases.iter().enumerate() {
         println!(
-            "{:<18} {:>15}  {}",
-            group.name(),
-            thousands(count),
-            if is_trainable { "trainable" } else { "frozen" }
+            "# phase {} of {}: recipe {}, {} steps",
+            i + 1,
+            phases.len(),
+            phase.recipe,
+            phase.steps
         );
+        print!("{}", group_table(&model, &phase.trainable, lora));
     }
-    println!("{:<18} {:>15}", "trainable", thousands(totals[1]));
-    println!("{:<18} {:>15}", "frozen", thousands(totals[0]));
-    println!("{:<18} {:>15}", "total", thousands(totals[0] + totals[1]));
     Ok(())
-}
-
-fn thousands(n: usize) -> String {
-    let digits = n.to_string();
-    let mut out = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
 }

@@ -1,0 +1,336 @@
+//! AdamW exactly as `torch.optim.AdamW` computes it (decoupled weight decay, bias-corrected
+//! moments, ε outside the square root), with a learning rate per parameter and the gradient
+//! pre-scaled by the global-norm clip factor.
+//!
+//! Written here rather than taken from `burn::optim` for three reasons: Burn's clipping is per
+//! tensor, not over the global norm; its state is keyed by `ParamId`, while a checkpoint must
+//! name state by module path to survive a rebuilt model; and a phase switch (2a → 2b) must start
+//! the newly trainable parameters at their own step 1, which per-parameter step counts give.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::optim::GradientsParams;
+use burn::tensor::{Tensor, TensorData};
+use safetensors::{Dtype, SafeTensors, View};
+
+use crate::config::OptimConfig;
+
+/// The safetensors metadata key holding each parameter's step count.
+const STEPS_KEY: &str = "stpi_adamw_steps";
+
+/// Moments of one parameter, flattened.
+struct Moments {
+    step: u64,
+    exp_avg: Tensor<1>,
+    exp_avg_sq: Tensor<1>,
+}
+
+/// State read from a checkpoint, moved to the device on the parameter's first update.
+struct Stored {
+    step: u64,
+    exp_avg: Vec<f32>,
+    exp_avg_sq: Vec<f32>,
+}
+
+pub struct AdamW {
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+    state: HashMap<String, Moments>,
+    stored: HashMap<String, Stored>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OptimizerStateError {
+    #[error("{}: {message}", path.display())]
+    File {
+        path: std::path::PathBuf,
+        message: String,
+    },
+}
+
+impl AdamW {
+    pub fn new(config: &OptimConfig) -> Self {
+        AdamW {
+            beta1: config.beta1,
+            beta2: config.beta2,
+            eps: config.eps,
+            weight_decay: config.weight_decay,
+            state: HashMap::new(),
+            stored: HashMap::new(),
+        }
+    }
+
+    /// Parameters that have optimizer state.
+    pub fn len(&self) -> usize {
+        self.state.len() + self.stored.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Paths with optimizer state, sorted.
+    pub fn paths(&self) -> Vec<String> {
+        let mut paths: Vec<String> = self
+            .state
+            .keys()
+            .chain(self.stored.keys())
+            .cloned()
+            .collect();
+        paths.sort();
+        paths
+    }
+
+    /// One update of every parameter that has a gradient in `grads`, each at `lr(path)`, with
+    /// its gradient multiplied by `grad_scale` first (the clip factor). Parameters without a
+    /// gradient (frozen ones) are returned untouched and get no state.
+    pub fn step<M: Module>(
+        &mut self,
+        module: M,
+        grads: &mut GradientsParams,
+        grad_scale: f64,
+        lr: &dyn Fn(&str) -> f64,
+    ) -> M {
+        let mut mapper = Updater {
+            optim: self,
+            grads,
+            grad_scale,
+            lr,
+            path: Vec::new(),
+        };
+        module.map(&mut mapper)
+    }
+
+    /// Writes the state as safetensors: `<path>.exp_avg` and `<path>.exp_avg_sq` flattened, with the per-parameter step counts in the metadata.
+    pub fn save(&self, path: &Path) -> Result<(), OptimizerStateError> {
+        let mut tensors: BTreeMap<String, Flat> = BTreeMap::new();
+        let mut steps: BTreeMap<String, u64> = BTreeMap::new();
+        let host = |t: &Tensor<1>| -> Vec<f32> {
+            t.clone()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("converted to f32 above")
+        };
+        for (name, m) in &self.state {
+            steps.insert(name.clone(), m.step);
+            tensors.insert(format!("{name}.exp_avg"), Flat::new(host(&m.exp_avg)));
+            tensors.insert(format!("{name}.exp_avg_sq"), Flat::new(host(&m.exp_avg_sq)));
+        }
+        for (name, s) in &self.stored {
+            steps.insert(name.clone(), s.step);
+            tensors.insert(format!("{name}.exp_avg"), Flat::new(s.exp_avg.clone()));
+            tensors.insert(
+                format!("{name}.exp_avg_sq"),
+                Flat::new(s.exp_avg_sq.clone()),
+            );
+        }
+        // One metadata key only: safetensors writes a HashMap in its iteration order, and a
+        // checkpoint should be the same bytes whenever the state is the same.
+        let metadata = std::collections::HashMap::from([(
+            STEPS_KEY.to_string(),
+            serde_json::to_string(&steps).expect("a map of integers serialises"),
+        )]);
+        safetensors::serialize_to_file(tensors, Some(metadata), path).map_err(|e| {
+            OptimizerStateError::File {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            }
+        })
+    }
+
+    /// Replaces the state with the one saved by [`AdamW::save`].
+    pub fn load(&mut self, path: &Path) -> Result<(), OptimizerStateError> {
+        let fail = |message: String| OptimizerStateError::File {
+            path: path.to_path_buf(),
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes)
+            .map_err(|e| fail(format!("not safetensors: {e}")))?;
+        let steps: BTreeMap<String, u64> = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(STEPS_KEY))
+            .ok_or_else(|| {
+                fail("no `stpi_adamw_steps` metadata; not an stpi optimizer state".into())
+            })
+            .and_then(|s| serde_json::from_str(s).map_err(|e| fail(format!("`steps`: {e}"))))?;
+        let file =
+            SafeTensors::deserialize(&bytes).map_err(|e| fail(format!("not safetensors: {e}")))?;
+        let read = |key: &str| -> Result<Vec<f32>, OptimizerStateError> {
+            let view = file
+                .tensor(key)
+                .map_err(|_| fail(format!("missing tensor `{key}`")))?;
+            if view.dtype() != Dtype::F32 {
+                return Err(fail(format!("`{key}` is {:?}, expected F32", view.dtype())));
+            }
+            Ok(view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect())
+        };
+        self.state.clear();
+        self.stored.clear();
+        for (name, step) in steps {
+            let stored = Stored {
+                step,
+                exp_avg: read(&format!("{name}.exp_avg"))?,
+                exp_avg_sq: read(&format!("{name}.exp_avg_sq"))?,
+            };
+            self.stored.insert(name, stored);
+        }
+        Ok(())
+    }
+}
+
+/// The L2 norm over every gradient in `grads` that belongs to a parameter of `module`, read
+/// back in one device synchronisation.
+pub fn global_grad_norm<M: Module>(module: &M, grads: &GradientsParams) -> f64 {
+    let mut visitor = SquareSums {
+        grads,
+        sums: Vec::new(),
+    };
+    module.visit(&mut visitor);
+    if visitor.sums.is_empty() {
+        return 0.0;
+    }
+    let total = Tensor::cat(visitor.sums, 0).sum().into_scalar::<f32>();
+    f64::from(total).sqrt()
+}
+
+/// PyTorch's `clip_grad_norm_` factor: gradients are scaled by `max / (norm + 1e-6)` when that
+/// is below 1.
+pub fn clip_factor(norm: f64, max: Option<f64>) -> f64 {
+    match max {
+        Some(max) => (max / (norm + 1e-6)).min(1.0),
+        None => 1.0,
+    }
+}
+
+struct SquareSums<'a> {
+    grads: &'a GradientsParams,
+    sums: Vec<Tensor<1>>,
+}
+
+impl ModuleVisitor for SquareSums<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(grad) = self.grads.get::<D>(param.id) {
+            self.sums.push(grad.powi_scalar(2).sum());
+        }
+    }
+}
+
+struct Updater<'a> {
+    optim: &'a mut AdamW,
+    grads: &'a mut GradientsParams,
+    grad_scale: f64,
+    lr: &'a dyn Fn(&str) -> f64,
+    path: Vec<String>,
+}
+
+impl ModuleMapper for Updater<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let Some(grad) = self.grads.remove::<D>(id) else {
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        let path = self.path.join(".");
+        let shape = tensor.shape();
+        let n = shape.num_elements();
+        let o = &mut *self.optim;
+        let grad = grad.reshape([n]);
+        let grad = if self.grad_scale == 1.0 {
+            grad
+        } else {
+            grad.mul_scalar(self.grad_scale)
+        };
+        let device = grad.device();
+        let moments = match (o.state.remove(&path), o.stored.remove(&path)) {
+            (Some(m), _) => m,
+            (None, Some(s)) => Moments {
+                step: s.step,
+                exp_avg: Tensor::from_data(TensorData::new(s.exp_avg, [n]), &device),
+                exp_avg_sq: Tensor::from_data(TensorData::new(s.exp_avg_sq, [n]), &device),
+            },
+            (None, None) => Moments {
+                step: 0,
+                exp_avg: grad.zeros_like(),
+                exp_avg_sq: grad.zeros_like(),
+            },
+        };
+        let step = moments.step + 1;
+        let exp_avg = moments.exp_avg.mul_scalar(o.beta1) + grad.clone().mul_scalar(1.0 - o.beta1);
+        let exp_avg_sq =
+            moments.exp_avg_sq.mul_scalar(o.beta2) + grad.powi_scalar(2).mul_scalar(1.0 - o.beta2);
+        let lr = (self.lr)(&path);
+        let bias1 = 1.0 - o.beta1.powi(step as i32);
+        let bias2_sqrt = (1.0 - o.beta2.powi(step as i32)).sqrt();
+        let denom = exp_avg_sq
+            .clone()
+            .sqrt()
+            .div_scalar(bias2_sqrt)
+            .add_scalar(o.eps);
+        let value = tensor.inner().reshape([n]);
+        let value = if o.weight_decay == 0.0 {
+            value
+        } else {
+            value.mul_scalar(1.0 - lr * o.weight_decay)
+        };
+        let value = value - (exp_avg.clone() / denom).mul_scalar(lr / bias1);
+        o.state.insert(
+            path,
+            Moments {
+                step,
+                exp_avg,
+                exp_avg_sq,
+            },
+        );
+        let value = Tensor::from_inner(value.reshape(shape)).require_grad();
+        Param::from_mapped_value(id, value, mapper)
+    }
+}
+
+/// A flat f32 tensor for safetensors.
+struct Flat {
+    values: Vec<f32>,
+    shape: [usize; 1],
+}
+
+impl Flat {
+    fn new(values: Vec<f32>) -> Self {
+        let shape = [values.len()];
+        Flat { values, shape }
+    }
+}
+
+impl View for Flat {
+    fn dtype(&self) -> Dtype {
+        Dtype::F32
+    }
+
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    fn data(&self) -> std::borrow::Cow<'_, [u8]> {
+        std::borrow::Cow::Owned(self.values.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
+
+    fn data_len(&self) -> usize {
+        self.values.len() * 4
+    }
+}

@@ -1,0 +1,450 @@
+//! `stpi-train` end to end on the smoke configs and fixture datasets: the three stages chained,
+//! freezing that holds across stages, exact resume (after `--stop-after`, after SIGKILL in the
+//! middle of a checkpoint write, after Ctrl-C), and the refusals: damaged checkpoints, a
+//! resume that changes the model's shape, non-finite losses.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+use safetensors::SafeTensors;
+use stpi_model::groups::Group;
+use stpi_train::checkpoint::{self, PAUSE_ENV};
+use stpi_train::metrics::{self, StepMetrics};
+use stpi_train::stage::Stage;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("stpi-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn command(args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_stpi-train"));
+    c.args(args).current_dir(root());
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    command(args).output().unwrap()
+}
+
+fn text(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr)
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(out.status.success(), "{args:?} failed:\n{}", text(&out));
+    text(&out)
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(
+        !out.status.success(),
+        "{args:?} should fail:\n{}",
+        text(&out)
+    );
+    text(&out)
+}
+
+/// `stpi-train --config <config> --run-dir <run> …`
+fn train(config: &str, run: &Path, extra: &[&str]) -> String {
+    let run = run.to_str().unwrap();
+    let mut args = vec!["--config", config, "--run-dir", run];
+    args.extend_from_slice(extra);
+    ok(&args)
+}
+
+/// Every tensor of a checkpoint's model file, as raw bytes by key.
+fn tensors(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(dir.join(checkpoint::MODEL)).unwrap();
+    let file = SafeTensors::deserialize(&bytes).unwrap();
+    file.tensors()
+        .into_iter()
+        .map(|(k, v)| (k, v.data().to_vec()))
+        .collect()
+}
+
+fn final_checkpoint(run: &Path) -> PathBuf {
+    checkpoint::latest(run).unwrap()
+}
+
+/// The metrics of every step, without the timing (the one field a resumed run may change).
+fn losses(run: &Path) -> Vec<StepMetrics> {
+    metrics::read(&run.join("metrics.jsonl"))
+        .unwrap()
+        .into_iter()
+        .map(|m| StepMetrics {
+            samples_per_s: 0.0,
+            ..m
+        })
+        .collect()
+}
+
+/// Keys whose tensors differ between two checkpoints, restricted to those `keep` selects.
+fn changed(a: &Path, b: &Path, keep: impl Fn(Group) -> bool) -> (usize, usize) {
+    let (a, b) = (tensors(a), tensors(b));
+    let mut counts = (0, 0);
+    for (key, value) in &a {
+        let Some(group) = Group::of(key) else {
+            panic!("{key} is in no group")
+        };
+        if !keep(group) || key.contains(".lora.") {
+            continue;
+        }
+        if b.get(key) == Some(value) {
+            counts.0 += 1;
+        } else {
+            counts.1 += 1;
+        }
+    }
+    counts
+}
+
+#[test]
+fn the_three_smoke_stages_chain_and_freezing_holds() {
+    let dir = scratch("chain");
+    let (s1, s2, s3) = (dir.join("s1"), dir.join("s2"), dir.join("s3"));
+    train("configs/smoke/stage1.toml", &s1, &["--stage", "1"]);
+    let init = s1.to_str().unwrap();
+    let out = train(
+        "configs/smoke/stage2.toml",
+        &s2,
+        &["--stage", "2", "--init-from", init],
+    );
+    assert!(
+        out.contains("recipe 2a") && out.contains("recipe 2b"),
+        "{out}"
+    );
+    let init = s2.to_str().unwrap();
+    train(
+        "configs/smoke/stage3.toml",
+        &s3,
+        &["--stage", "3", "--init-from", init],
+    );
+
+    for (run, steps) in [(&s1, 8), (&s2, 8), (&s3, 8)] {
+        let m = metrics::read(&run.join("metrics.jsonl")).unwrap();
+        assert_eq!(m.len(), steps, "{}", run.display());
+        assert!(
+            m.iter()
+                .all(|m| m.loss.is_finite() && m.grad_norm.is_finite())
+        );
+        let png = std::fs::read(run.join("loss.png")).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        checkpoint::verify(&final_checkpoint(run)).unwrap();
+    }
+    // Every term a phase weights is logged, and only those.
+    let m1 = metrics::read(&s1.join("metrics.jsonl")).unwrap();
+    assert!(
+        m1.iter()
+            .all(|m| m.spatial.is_some() && m.lm.is_none() && m.flow.is_none())
+    );
+    let m2 = metrics::read(&s2.join("metrics.jsonl")).unwrap();
+    let phases: Vec<&str> = m2.iter().map(|m| m.phase.as_str()).collect();
+    assert_eq!(phases, ["2a", "2a", "2a", "2a", "2b", "2b", "2b", "2b"]);
+    assert!(
+        m2[..4]
+            .iter()
+            .all(|m| m.temporal.is_none() && m.lm.is_some())
+    );
+    assert!(m2[4..].iter().all(|m| m.temporal.is_some()));
+    let m3 = metrics::read(&s3.join("metrics.jsonl")).unwrap();
+    assert!(m3.iter().all(|m| m.flow.is_some() && m.temporal.is_some()));
+
+    // What a stage freezes leaves the stage unchanged, bit for bit; what it trains moves.
+    let (c1, c2, c3) = (
+        final_checkpoint(&s1),
+        final_checkpoint(&s2),
+        final_checkpoint(&s3),
+    );
+    let trained_in_2 = |g: Group| {
+        [Stage::BehaviourPlanning, Stage::TemporalPlanning]
+            .iter()
+            .any(|s| s.trainable().contains(&g))
+    };
+    let (same, moved) = changed(&c1, &c2, |g| !trained_in_2(g));
+    assert!(
+        same > 0 && moved == 0,
+        "stage 2 moved {moved} frozen tensors"
+    );
+    let (_, moved) = changed(&c1, &c2, |g| trained_in_2(g) && g != Group::LlmLora);
+    assert!(moved > 0, "stage 2 trained nothing");
+    // Stage 3 starts from stage 2 with its adapters merged into `llm`, so compare the rest.
+    let frozen_in_3 =
+        |g: Group| !Stage::RoboticFineTuning.trainable().contains(&g) && g != Group::Llm;
+    let (same, moved) = changed(&c2, &c3, frozen_in_3);
+    assert!(
+        same > 0 && moved == 0,
+        "stage 3 moved {moved} frozen tensors"
+    );
+    let (_, moved) = changed(&c2, &c3, |g| g == Group::Expert);
+    assert!(moved > 0, "stage 3 did not train the expert");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Largest |Δ| per group between two checkpoints.
+fn drift(a: &Path, b: &Path) -> BTreeMap<Group, f32> {
+    let floats = |bytes: &[u8]| -> Vec<f32> {
+        bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    };
+    let (a, b) = (tensors(a), tensors(b));
+    let mut out = BTreeMap::new();
+    for (key, value) in &a {
+        let worst = floats(value)
+            .iter()
+            .zip(floats(&b[key]))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        let entry = out.entry(Group::of(key).unwrap()).or_insert(0.0f32);
+        *entry = entry.max(worst);
+    }
+    out
+}
+
+#[test]
+fn group_learning_rates_apply_to_their_group_only() {
+    let dir = scratch("group-lr");
+    let config = dir.join("group_lr.toml");
+    let base = root().join("configs/smoke/stage1.toml");
+    std::fs::write(
+        &config,
+        format!("include = {base:?}\n\n[optim]\nlr = 1e-3\n[optim.group_lr]\n\"heads.spatial\" = 1e-30\n"),
+    )
+    .unwrap();
+    let run = dir.join("run");
+    train(config.to_str().unwrap(), &run, &[]);
+    let root = checkpoint::checkpoints_dir(&run);
+    let d = drift(&root.join("step-00000004"), &root.join("step-00000008"));
+    assert!(d[&Group::HeadsSpatial] < 1e-20, "{d:?}");
+    assert!(d[&Group::Fusion] > 1e-6 && d[&Group::PromptsSpatial] > 1e-6, "{d:?}");
+    assert_eq!(d[&Group::Vision], 0.0, "{d:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_resumed_run_matches_an_uninterrupted_one() {
+    let dir = scratch("resume");
+    let (straight, split) = (dir.join("straight"), dir.join("split"));
+    // Stage 3: every loss, flow noise and times, LoRA, the loader mixing three sources.
+    let config = "configs/smoke/stage3.toml";
+    train(config, &straight, &[]);
+    let out = train(config, &split, &["--stop-after", "3"]);
+    assert!(out.contains("continue with --resume"), "{out}");
+    assert_eq!(
+        metrics::read(&split.join("metrics.jsonl")).unwrap().len(),
+        3
+    );
+    let out = train(config, &split, &["--resume"]);
+    assert!(
+        out.contains("resuming") && out.contains("at step 3"),
+        "{out}"
+    );
+
+    let (a, b) = (final_checkpoint(&straight), final_checkpoint(&split));
+    assert_eq!(a.file_name(), b.file_name());
+    assert!(tensors(&a) == tensors(&b), "parameters differ after resume");
+    let optimizer = |d: &Path| std::fs::read(d.join(checkpoint::OPTIMIZER)).unwrap();
+    assert!(
+        optimizer(&a) == optimizer(&b),
+        "optimizer state differs after resume"
+    );
+    assert_eq!(losses(&straight), losses(&split));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint() {
+    let dir = scratch("kill");
+    let (straight, killed) = (dir.join("straight"), dir.join("killed"));
+    let config = "configs/smoke/stage2.toml";
+    train(config, &straight, &[]);
+
+    // Checkpoints every 4 steps: stop inside the step-8 save, after model.safetensors.
+    let mut child = command(&["--config", config, "--run-dir", killed.to_str().unwrap()])
+        .env(PAUSE_ENV, "8:model.safetensors")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = BufReader::new(child.stderr.take().unwrap());
+    for line in stderr.lines() {
+        if line.unwrap().contains("checkpoint paused") {
+            break;
+        }
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let root = checkpoint::checkpoints_dir(&killed);
+    let leftovers: Vec<_> = std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .filter(|n| n.starts_with(".tmp-step-00000008"))
+        .collect();
+    assert_eq!(
+        leftovers.len(),
+        1,
+        "the interrupted save should be left half-written"
+    );
+    assert!(final_checkpoint(&killed).ends_with("step-00000004"));
+
+    let out = train(config, &killed, &["--resume"]);
+    assert!(out.contains("at step 4"), "{out}");
+    let (a, b) = (final_checkpoint(&straight), final_checkpoint(&killed));
+    assert!(
+        tensors(&a) == tensors(&b),
+        "parameters differ after the crash"
+    );
+    assert_eq!(losses(&straight), losses(&killed));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn damaged_checkpoints_stage_mismatches_and_shape_changes_are_refused() {
+    let dir = scratch("refuse");
+    let run = dir.join("run");
+    let run_arg = run.to_str().unwrap();
+    train("configs/smoke/stage1.toml", &run, &["--stop-after", "4"]);
+    let ckpt = final_checkpoint(&run);
+
+    // A config that changes K.
+    let changed = dir.join("changed.toml");
+    let base = root().join("configs/smoke/stage1.toml");
+    std::fs::write(
+        &changed,
+        format!(
+            "include = {:?}\n\n[model]\npreset = \"tiny\"\nprompts = 3\n",
+            base
+        ),
+    )
+    .unwrap();
+    let e = fails(&[
+        "--config",
+        changed.to_str().unwrap(),
+        "--run-dir",
+        run_arg,
+        "--resume",
+    ]);
+    assert!(
+        e.contains("model's shape") && e.contains("shape.prompts: 2 → 3"),
+        "{e}"
+    );
+
+    let e = fails(&[
+        "--config",
+        "configs/smoke/stage2.toml",
+        "--run-dir",
+        run_arg,
+        "--resume",
+    ]);
+    assert!(
+        e.contains("stage 1 checkpoint") && e.contains("--init-from"),
+        "{e}"
+    );
+
+    // Truncate the optimizer state: the checksum names the file.
+    let optimizer = ckpt.join(checkpoint::OPTIMIZER);
+    let bytes = std::fs::read(&optimizer).unwrap();
+    std::fs::write(&optimizer, &bytes[..bytes.len() / 2]).unwrap();
+    let e = fails(&[
+        "--config",
+        "configs/smoke/stage1.toml",
+        "--run-dir",
+        run_arg,
+        "--resume",
+    ]);
+    assert!(
+        e.contains("optimizer.safetensors") && e.contains("truncated or corrupted"),
+        "{e}"
+    );
+    let e = fails(&[
+        "--config",
+        "configs/smoke/stage1.toml",
+        "--run-dir",
+        dir.join("none").to_str().unwrap(),
+        "--resume",
+    ]);
+    assert!(e.contains("no checkpoint to resume from"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_non_finite_loss_stops_the_run_or_is_skipped() {
+    let dir = scratch("nonfinite");
+    // A learning rate that overflows the weights after the first update.
+    let config = dir.join("diverge.toml");
+    let base = root().join("configs/smoke/stage1.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "include = {base:?}\n\n[optim]\nlr = 1e30\nclip_norm = 1.0\n\n[checkpoint]\nevery = 1\n"
+        ),
+    )
+    .unwrap();
+    let config = config.to_str().unwrap();
+    let run = dir.join("stop");
+    let e = fails(&["--config", config, "--run-dir", run.to_str().unwrap()]);
+    assert!(
+        e.contains("non-finite") && e.contains("last good checkpoint"),
+        "{e}"
+    );
+    checkpoint::verify(&final_checkpoint(&run)).unwrap();
+
+    let run = dir.join("skip");
+    let out = train(config, &run, &["--skip-nonfinite"]);
+    assert!(out.contains("skipped for non-finite"), "{out}");
+    let m = metrics::read(&run.join("metrics.jsonl")).unwrap();
+    assert_eq!(m.len(), 8);
+    assert!(m.iter().any(|m| m.skipped));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn ctrl_c_saves_a_checkpoint_and_exits() {
+    let dir = scratch("sigint");
+    let config = dir.join("long.toml");
+    let base = root().join("configs/smoke/stage1.toml");
+    std::fs::write(
+        &config,
+        format!("include = {base:?}\n\n[[phases]]\nrecipe = \"1\"\nsteps = 100000\n"),
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let child = command(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--run-dir",
+        run.to_str().unwrap(),
+    ])
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let metrics_path = run.join("metrics.jsonl");
+    while std::fs::read_to_string(&metrics_path).map_or(0, |t| t.lines().count()) < 2 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out));
+    assert!(text(&out).contains("interrupted; saved"), "{}", text(&out));
+    let saved = checkpoint::read_state(&final_checkpoint(&run)).unwrap();
+    let logged = metrics::read(&metrics_path).unwrap().len() as u64;
+    assert_eq!(saved.step, logged);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
