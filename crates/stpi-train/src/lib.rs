@@ -4,7 +4,7 @@
 //!   [`train`] (the loop), [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a
 //!   batch), [`optimizer`] (AdamW, global-norm clipping), [`schedule`] (warmup + cosine),
 //!   [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
-//!   [`table`] (the per-group parameter table);
+//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
 //! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`].
 
 pub mod batch;
@@ -20,3 +20,4 @@ pub mod schedule;
 pub mod stage;
 pub mod table;
 pub mod train;
+pub mod trained;

@@ -18,7 +18,7 @@ use stpi_data::sample::SampleConfig;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::groups::{Group, set_trainable};
 use stpi_model::import::{Checkpoint, Layout, import_into, save_safetensors};
-use stpi_model::lora::{LoraConfig, apply_lora, has_lora, merge_lora};
+use stpi_model::lora::{LoraConfig, apply_lora};
 use stpi_model::stpi::{StPi, StPiConfig};
 
 use crate::batch::BatchBuilder;
@@ -29,6 +29,7 @@ use crate::objective::{Draw, objective};
 use crate::optimizer::{AdamW, clip_factor, global_grad_norm};
 use crate::schedule::Schedule;
 use crate::table::group_table;
+use crate::trained::{Trained, load_native};
 
 #[derive(Clone, Debug)]
 pub enum ResumeFrom {
@@ -121,7 +122,7 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
             model = import_pretrained(model, &loaded, i, &p.layout, &p.path)?;
         }
         if let Some(dir) = &options.init_from {
-            model = init_from(model, dir, &model_config)?;
+            model = init_from(dir, &model_config, &device)?;
         }
     }
     if let Some(lora) = &config.lora {
@@ -579,50 +580,20 @@ fn diff(old: &toml::Value, new: &toml::Value) -> Vec<String> {
         .collect()
 }
 
-fn load_native(model: StPi, path: &Path) -> Result<StPi, TrainError> {
-    let checkpoint = Checkpoint::open(path)?;
-    let (model, report) = import_into(model, &checkpoint, Layout::Native, "")?;
-    report.strict()?;
-    Ok(model)
-}
-
-/// Starts from another stage's final weights; its LoRA adapters are merged into the base first.
-fn init_from(model: StPi, dir: &Path, config: &StPiConfig) -> Result<StPi, TrainError> {
-    let dir = if dir.join(checkpoint::SUMS).exists() {
-        dir.to_path_buf()
-    } else {
-        checkpoint::latest(dir)?
-    };
-    checkpoint::verify(&dir)?;
-    let saved_text = checkpoint::read_text(&dir, checkpoint::CONFIG)?;
-    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| {
-        refused(format!(
-            "{}: {}",
-            dir.join(checkpoint::CONFIG).display(),
-            e.message()
-        ))
-    })?;
-    let saved_model = model_config(&saved.model);
-    if &saved_model != config {
+/// Starts from another stage's final weights (LoRA adapters merged), refusing a checkpoint of a
+/// differently shaped model.
+fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, TrainError> {
+    let trained = Trained::load(dir, device)?;
+    if &trained.model_config != config {
         let to_value = |m: &StPiConfig| toml::Value::try_from(m).expect("configs serialise");
         return Err(refused(format!(
             "--init-from {}: its model differs from this config's ({})",
-            dir.display(),
-            diff(&to_value(&saved_model), &to_value(config)).join(", ")
+            trained.dir.display(),
+            diff(&to_value(&trained.model_config), &to_value(config)).join(", ")
         )));
     }
-    let model = match &saved.lora {
-        Some(lora) => apply_lora(model, lora)?,
-        None => model,
-    };
-    let model = load_native(model, &dir.join(checkpoint::MODEL))?;
-    let model = if has_lora(&model) {
-        merge_lora(model)
-    } else {
-        model
-    };
-    println!("initialised from {}", dir.display());
-    Ok(model)
+    println!("initialised from {}", trained.dir.display());
+    Ok(trained.model)
 }
 
 fn import_pretrained(
