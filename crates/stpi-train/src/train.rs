@@ -49,6 +49,8 @@ pub struct TrainOptions {
     pub skip_nonfinite: bool,
     /// Save and stop once this many steps of the stage are done.
     pub stop_after: Option<u64>,
+    /// Delete the run folder's checkpoints and metrics and start over.
+    pub restart: bool,
 }
 
 #[derive(Debug)]
@@ -99,6 +101,14 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         return Err(refused(
             "--resume continues this run and --init-from starts it from another; give one",
         ));
+    }
+    if options.restart && options.resume.is_some() {
+        return Err(refused(
+            "--restart starts the run over and --resume continues it; give one",
+        ));
+    }
+    if options.resume.is_none() {
+        start_fresh(&run_dir, options.restart)?;
     }
     let resumed = match &options.resume {
         None => None,
@@ -413,6 +423,36 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
     Ok(Outcome::Finished(
         last_saved.expect("the last step always saves"),
     ))
+}
+
+/// A new run must not silently overwrite another one's checkpoints: it refuses a run folder
+/// that holds one, unless `restart` clears it.
+fn start_fresh(run_dir: &Path, restart: bool) -> Result<(), TrainError> {
+    let Ok(existing) = checkpoint::latest(run_dir) else {
+        return Ok(());
+    };
+    if !restart {
+        return Err(refused(format!(
+            "{} already holds a run (latest checkpoint {}); continue it with --resume, start              over with --restart (deletes its checkpoints), or choose another --run-dir",
+            run_dir.display(),
+            existing.display()
+        )));
+    }
+    let checkpoints = checkpoint::checkpoints_dir(run_dir);
+    std::fs::remove_dir_all(&checkpoints).map_err(|e| TrainError::Io {
+        path: checkpoints,
+        message: e.to_string(),
+    })?;
+    for file in ["metrics.jsonl", "loss.png"] {
+        let path = run_dir.join(file);
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(|e| TrainError::Io {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+        }
+    }
+    Ok(())
 }
 
 /// Index of the phase that step `step` (0-based) belongs to.

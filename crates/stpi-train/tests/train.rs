@@ -228,7 +228,10 @@ fn group_learning_rates_apply_to_their_group_only() {
     let root = checkpoint::checkpoints_dir(&run);
     let d = drift(&root.join("step-00000004"), &root.join("step-00000008"));
     assert!(d[&Group::HeadsSpatial] < 1e-20, "{d:?}");
-    assert!(d[&Group::Fusion] > 1e-6 && d[&Group::PromptsSpatial] > 1e-6, "{d:?}");
+    assert!(
+        d[&Group::Fusion] > 1e-6 && d[&Group::PromptsSpatial] > 1e-6,
+        "{d:?}"
+    );
     assert_eq!(d[&Group::Vision], 0.0, "{d:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -317,6 +320,18 @@ fn damaged_checkpoints_stage_mismatches_and_shape_changes_are_refused() {
     let run_arg = run.to_str().unwrap();
     train("configs/smoke/stage1.toml", &run, &["--stop-after", "4"]);
     let ckpt = final_checkpoint(&run);
+
+    // Starting again in the same folder would overwrite the run.
+    let e = fails(&[
+        "--config",
+        "configs/smoke/stage1.toml",
+        "--run-dir",
+        run_arg,
+    ]);
+    assert!(
+        e.contains("already holds a run") && e.contains("--restart"),
+        "{e}"
+    );
 
     // A config that changes K.
     let changed = dir.join("changed.toml");

@@ -59,6 +59,10 @@ struct Cli {
     /// Save a checkpoint and stop once the stage has done this many steps (resume later).
     #[arg(long, value_name = "STEPS")]
     stop_after: Option<u64>,
+    /// Start over in a run folder that already holds a run (deletes its checkpoints and
+    /// metrics). Without it, such a folder is refused unless --resume is given.
+    #[arg(long)]
+    restart: bool,
     /// Print the resolved configuration and the per-phase parameter table, then exit.
     #[arg(long)]
     dry_run: bool,
@@ -88,6 +92,7 @@ fn main() -> ExitCode {
         device,
         skip_nonfinite: cli.skip_nonfinite,
         stop_after: cli.stop_after,
+        restart: cli.restart,
     };
     let interrupt = install_interrupt();
     match train(&options, &interrupt) {
