@@ -52,6 +52,36 @@ impl DeviceChoice {
     }
 }
 
+/// `--device` with one device or several, comma-separated (`cuda:0,cuda:1`), for data
+/// parallelism.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct DeviceList(pub Vec<DeviceChoice>);
+
+impl FromStr for DeviceList {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let devices = s
+            .split(',')
+            .map(|d| d.trim().parse())
+            .collect::<Result<Vec<DeviceChoice>, _>>()?;
+        let mut seen = Vec::new();
+        for d in &devices {
+            if *d != DeviceChoice::Flex && seen.contains(&d) {
+                return Err(format!("device {d:?} is named twice"));
+            }
+            seen.push(d);
+        }
+        Ok(DeviceList(devices))
+    }
+}
+
+impl DeviceList {
+    pub fn devices(&self) -> Result<Vec<Device>, String> {
+        self.0.iter().map(DeviceChoice::device).collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -67,5 +97,14 @@ mod tests {
                 .unwrap_err()
                 .contains("cuda:N")
         );
+    }
+
+    #[test]
+    fn device_lists() {
+        let list: DeviceList = "cuda:0, cuda:1".parse().unwrap();
+        assert_eq!(list.0, [DeviceChoice::Cuda(0), DeviceChoice::Cuda(1)]);
+        assert!("cuda:0,cuda:0".parse::<DeviceList>().is_err());
+        // Several CPU replicas share the CPU: only useful to test the data-parallel path.
+        assert_eq!("flex,flex".parse::<DeviceList>().unwrap().0.len(), 2);
     }
 }

@@ -2,8 +2,8 @@
 //!
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`train`] (the loop), [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a
-//!   batch), [`optimizer`] (AdamW, global-norm clipping), [`schedule`] (warmup + cosine),
-//!   [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
+//!   batch), [`optimizer`] (AdamW, global-norm clipping), [`replicas`] (data parallelism),
+//!   [`schedule`] (warmup + cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
 //!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
 //! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`].
 
@@ -16,6 +16,7 @@ pub mod device;
 pub mod metrics;
 pub mod objective;
 pub mod optimizer;
+pub mod replicas;
 pub mod schedule;
 pub mod stage;
 pub mod table;

@@ -9,8 +9,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use burn::optim::{GradientsAccumulator, GradientsParams};
-use burn::tensor::Device;
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::GradientsAccumulator;
+use burn::tensor::{Device, Tensor};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
 use stpi_data::normalize::{DimStats, NormStats, action_rows};
@@ -25,8 +26,9 @@ use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, CheckpointError, Contents, Retention, TrainerState};
 use crate::config::{ConfigError, LoadedConfig, Phase, TrainConfig, model_config};
 use crate::metrics::{MetricsLog, StepMetrics};
-use crate::objective::{Draw, objective};
+use crate::objective::Draw;
 use crate::optimizer::{AdamW, clip_factor, global_grad_norm};
+use crate::replicas::Replicas;
 use crate::schedule::Schedule;
 use crate::table::group_table;
 use crate::trained::{Trained, load_native};
@@ -44,8 +46,9 @@ pub struct TrainOptions {
     pub run_dir: Option<PathBuf>,
     pub resume: Option<ResumeFrom>,
     pub init_from: Option<PathBuf>,
-    /// The compute device (not yet autodiff; the trainer wraps it).
-    pub device: Device,
+    /// The compute devices (not yet autodiff; the trainer wraps them): one, or several for data
+    /// parallelism, the first holding the optimizer.
+    pub devices: Vec<Device>,
     pub skip_nonfinite: bool,
     /// Save and stop once this many steps of the stage are done.
     pub stop_after: Option<u64>,
@@ -95,7 +98,8 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
     let run_dir = loaded.run_dir(options.run_dir.as_deref());
     let config_toml = loaded.resolved_toml();
     let total: u64 = phases.iter().map(|p| p.steps).sum();
-    let device = options.device.clone().autodiff();
+    let mut replicas = Replicas::new(&options.devices);
+    let device = replicas.device(0).clone();
 
     if options.resume.is_some() && options.init_from.is_some() {
         return Err(refused(
@@ -141,6 +145,7 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
     if let Some((dir, _)) = &resumed {
         model = load_native(model, &dir.join(checkpoint::MODEL))?;
     }
+    materialize(&model);
 
     let norm_stats = match &resumed {
         Some((dir, _)) => parse_norm_stats(
@@ -286,6 +291,7 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
             phase = phase_at(&phases, step);
             let p = &phases[phase];
             model = set_trainable(model, &p.trainable);
+            replicas.refresh(&model);
             progress.suspend(|| {
                 println!(
                     "phase {} ({}/{}): recipe {}, {} steps, losses {:?}",
@@ -314,34 +320,33 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         let mut sums = LossSums::default();
         let mut nonfinite = None;
         let mut samples = 0;
+        let (width, micro_batches) = (replicas.len(), accumulation * replicas.len());
+        let scale = 1.0 / micro_batches as f64;
         for micro in 0..accumulation {
-            let batch = loader.next_batch()?;
-            cursor = batch.cursor;
-            let batch = builder.build(&batch, &device)?;
-            samples += batch.samples;
-            let draw = Draw {
-                seed: config.seed,
-                step,
-                micro: micro as u64,
-            };
-            let breakdown = objective(&model, &batch, &p.loss, draw)
+            let mut batches = Vec::with_capacity(width);
+            for r in 0..width {
+                let batch = loader.next_batch()?;
+                cursor = batch.cursor;
+                batches.push(builder.build(&batch, replicas.device(r))?);
+            }
+            samples += batches.iter().map(|b| b.samples).sum::<usize>();
+            let draws: Vec<Draw> = (0..width)
+                .map(|r| Draw {
+                    seed: config.seed,
+                    step,
+                    micro: (micro * width + r) as u64,
+                })
+                .collect();
+            let results = replicas
+                .run(&model, &batches, &p.loss, &draws, scale)
                 .map_err(|e| refused(format!("step {}: {e}", step + 1)))?;
-            let log = breakdown.to_log();
-            sums.add(&log);
-            if !log.total.is_finite() {
-                nonfinite = Some(format!("loss {:?}", log));
-                continue;
+            for result in results {
+                sums.add(&result.log);
+                match result.grads {
+                    None => nonfinite = Some(format!("loss {:?}", result.log)),
+                    Some(grads) => accumulator.accumulate(&model, grads),
+                }
             }
-            if nonfinite.is_some() {
-                continue;
-            }
-            let total_loss = if accumulation == 1 {
-                breakdown.total
-            } else {
-                breakdown.total.div_scalar(accumulation as f64)
-            };
-            let grads = GradientsParams::from_grads(total_loss.backward(), &model);
-            accumulator.accumulate(&model, grads);
         }
         let mut grads = accumulator.grads();
         let grad_norm = if nonfinite.is_none() {
@@ -368,6 +373,7 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         } else {
             let clip = clip_factor(grad_norm, config.optim.clip_norm);
             model = optim.step(model, &mut grads, clip, &lr_of);
+            replicas.refresh(&model);
         }
         step += 1;
 
@@ -453,6 +459,19 @@ fn start_fresh(run_dir: &Path, restart: bool) -> Result<(), TrainError> {
         }
     }
     Ok(())
+}
+
+/// Initialises every lazy parameter now, in module order. Left lazy, a parameter would draw its
+/// initial value when first used, so a copy made for another device before that use (a data-
+/// parallel replica) would draw a different value than the original.
+fn materialize(model: &StPi) {
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    model.visit(&mut Touch);
 }
 
 /// Index of the phase that step `step` (0-based) belongs to.

@@ -49,7 +49,10 @@ impl Trained {
                 actions.q01.len(),
                 actions.q99.len(),
             ];
-            if dims.iter().any(|&d| d != dims[0] || d > model_config.action_dim) {
+            if dims
+                .iter()
+                .any(|&d| d != dims[0] || d > model_config.action_dim)
+            {
                 return Err(TrainError::Io {
                     path: norm_path,
                     message: format!(

@@ -237,6 +237,32 @@ fn group_learning_rates_apply_to_their_group_only() {
 }
 
 #[test]
+fn data_parallel_replicas_equal_gradient_accumulation() {
+    let dir = scratch("replicas");
+    let accumulate = dir.join("accumulate.toml");
+    let base = root().join("configs/smoke/stage3.toml");
+    std::fs::write(
+        &accumulate,
+        format!("include = {base:?}\n\n[optim]\nlr = 1e-3\naccumulation = 2\n"),
+    )
+    .unwrap();
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    train(accumulate.to_str().unwrap(), &one, &[]);
+    train(
+        "configs/smoke/stage3.toml",
+        &two,
+        &["--device", "flex,flex"],
+    );
+    let (a, b) = (final_checkpoint(&one), final_checkpoint(&two));
+    assert!(
+        tensors(&a) == tensors(&b),
+        "two replicas differ from accumulation over two"
+    );
+    assert_eq!(losses(&one), losses(&two));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn a_resumed_run_matches_an_uninterrupted_one() {
     let dir = scratch("resume");
     let (straight, split) = (dir.join("straight"), dir.join("split"));

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use burn::tensor::Device;
 use clap::Parser;
 use stpi_train::config::LoadedConfig;
-use stpi_train::device::DeviceChoice;
+use stpi_train::device::DeviceList;
 use stpi_train::table::group_table;
 use stpi_train::train::{Outcome, ResumeFrom, TrainOptions, install_interrupt, train};
 
@@ -50,9 +50,11 @@ struct Cli {
     /// checkpoint folder. LoRA adapters in it are merged into the base weights.
     #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
     init_from: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
+    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu). Several,
+    /// comma-separated (cuda:0,cuda:1), train data-parallel: each optimizer step takes one
+    /// micro-batch per device per accumulation step.
     #[arg(long, default_value = "flex")]
-    device: DeviceChoice,
+    device: DeviceList,
     /// Skip a batch whose loss or gradient is NaN/inf (counted and logged) instead of stopping.
     #[arg(long)]
     skip_nonfinite: bool,
@@ -76,8 +78,8 @@ fn main() -> ExitCode {
             Err(message) => fail(&message),
         };
     }
-    let device = match cli.device.device() {
-        Ok(device) => device,
+    let devices = match cli.device.devices() {
+        Ok(devices) => devices,
         Err(message) => return fail(&message),
     };
     let options = TrainOptions {
@@ -89,7 +91,7 @@ fn main() -> ExitCode {
             None => ResumeFrom::Latest,
         }),
         init_from: cli.init_from,
-        device,
+        devices,
         skip_nonfinite: cli.skip_nonfinite,
         stop_after: cli.stop_after,
         restart: cli.restart,
