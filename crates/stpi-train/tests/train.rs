@@ -237,6 +237,68 @@ fn group_learning_rates_apply_to_their_group_only() {
 }
 
 #[test]
+fn pretrained_weights_named_in_the_config_are_imported() {
+    let dir = scratch("pretrained");
+    let source = dir.join("source");
+    train("configs/smoke/stage1.toml", &source, &["--stop-after", "4"]);
+    let weights = final_checkpoint(&source).join(checkpoint::MODEL);
+    let base = root().join("configs/smoke/stage1.toml");
+    let config = dir.join("pretrained.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "include = {base:?}\n\n[[init.pretrained]]\nlayout = \"native\"\npath = {weights:?}\n"
+        ),
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let out = train(config.to_str().unwrap(), &run, &["--stop-after", "4"]);
+    assert!(
+        out.contains("imported") && out.contains("native layout"),
+        "{out}"
+    );
+    // Frozen in stage 1, so still exactly the imported values.
+    let (same, moved) = changed(&final_checkpoint(&source), &final_checkpoint(&run), |g| {
+        !Stage::RepresentationAlignment.trainable().contains(&g)
+    });
+    assert!(
+        same > 0 && moved == 0,
+        "{moved} frozen tensors differ from the import"
+    );
+
+    // A published checkpoint of other sizes is refused with the key and both shapes.
+    let pi05 = root().join("tests/fixtures/checkpoints/pi05");
+    std::fs::write(
+        &config,
+        format!("include = {base:?}\n\n[[init.pretrained]]\nlayout = \"pi05\"\npath = {pi05:?}\n"),
+    )
+    .unwrap();
+    let e = fails(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--run-dir",
+        dir.join("bad").to_str().unwrap(),
+    ]);
+    assert!(e.contains("shape") && e.contains("pi05"), "{e}");
+    std::fs::write(
+        &config,
+        format!("include = {base:?}\n\n[[init.pretrained]]\nlayout = \"llama\"\npath = {pi05:?}\n"),
+    )
+    .unwrap();
+    let e = fails(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--run-dir",
+        dir.join("bad").to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("init.pretrained[0].layout") && e.contains("unknown layout"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn data_parallel_replicas_equal_gradient_accumulation() {
     let dir = scratch("replicas");
     let accumulate = dir.join("accumulate.toml");
