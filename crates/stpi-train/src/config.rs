@@ -61,6 +61,14 @@ pub struct ModelConfig {
     pub generators: Option<Generators>,
     /// K, prompts planned at once.
     pub prompts: Option<usize>,
+    /// W, frames in the observation window.
+    pub frames: Option<usize>,
+    /// V, camera views per frame.
+    pub views: Option<usize>,
+    /// M, semantic queries per prompt.
+    pub semantic: Option<usize>,
+    /// H, action steps per chunk.
+    pub horizon: Option<usize>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -331,7 +339,7 @@ impl LoadedConfig {
                 let (including, text) = files.last().expect("a file includes this one");
                 return Err(ConfigError::Field {
                     path: including.clone(),
-                    line: locate(text, &FieldPath::parse("include")),
+                    line: locate(text, &FieldPath::parse("include")).map(|(l, _)| l),
                     field: "include".into(),
                     message: format!("{} is already included (a cycle)", file.display()),
                 });
@@ -355,7 +363,7 @@ impl LoadedConfig {
                 Some(other) => {
                     return Err(ConfigError::Field {
                         path: file.clone(),
-                        line: locate(&text, &FieldPath::parse("include")),
+                        line: locate(&text, &FieldPath::parse("include")).map(|(l, _)| l),
                         field: "include".into(),
                         message: format!("expected a path string, found {}", other.type_str()),
                     });
@@ -630,8 +638,17 @@ pub fn model_config(m: &ModelConfig) -> StPiConfig {
     if let Some(generators) = m.generators {
         config.generators = generators;
     }
-    if let Some(k) = m.prompts {
-        config.shape.prompts = k;
+    let shape = &mut config.shape;
+    for (slot, value) in [
+        (&mut shape.prompts, m.prompts),
+        (&mut shape.frames, m.frames),
+        (&mut shape.views, m.views),
+        (&mut shape.semantic, m.semantic),
+        (&mut shape.horizon, m.horizon),
+    ] {
+        if let Some(value) = value {
+            *slot = value;
+        }
     }
     config
 }
@@ -730,12 +747,14 @@ fn resolve_value(value: &mut toml::Value, field: &[&str], base: &Path) {
     }
 }
 
-/// The line on which `field` (or the deepest part of it present) is set in `text`.
-fn locate(text: &str, field: &FieldPath) -> Option<usize> {
+/// The line on which `field` (or the deepest part of it present) is set in `text`, and whether
+/// the whole field is there.
+fn locate(text: &str, field: &FieldPath) -> Option<(usize, bool)> {
     use toml::de::{DeTable, DeValue};
     let doc = DeTable::parse(text).ok()?;
     let mut table = doc.get_ref();
     let mut span = None;
+    let mut depth = 0;
     let mut value: Option<&DeValue> = None;
     for key in &field.0 {
         let next = match (key, value) {
@@ -755,16 +774,24 @@ fn locate(text: &str, field: &FieldPath) -> Option<usize> {
         };
         let Some((found, v)) = next else { break };
         span = Some(found);
+        depth += 1;
         value = Some(v.get_ref());
     }
-    span.map(|s| line_of(text, s.start))
+    span.map(|s| (line_of(text, s.start), depth == field.0.len()))
 }
 
 fn field_error(files: &[(PathBuf, String)], field: &FieldPath, message: String) -> ConfigError {
-    let (path, line) = files
+    // The file that sets the whole field wins; else the first that sets part of it (the table a
+    // missing key belongs in); else the named file.
+    let found: Vec<_> = files
         .iter()
-        .find_map(|(path, text)| locate(text, field).map(|line| (path, Some(line))))
-        .unwrap_or((&files[0].0, None));
+        .filter_map(|(path, text)| locate(text, field).map(|(line, whole)| (path, line, whole)))
+        .collect();
+    let (path, line) = found
+        .iter()
+        .find(|(_, _, whole)| *whole)
+        .or(found.first())
+        .map_or((&files[0].0, None), |(path, line, _)| (*path, Some(*line)));
     ConfigError::Field {
         path: path.clone(),
         line,
@@ -795,11 +822,17 @@ mod tests {
     #[test]
     fn locate_finds_keys_in_tables_and_arrays_of_tables() {
         let text = "stage = \"1\"\n\n[optim]\nlr = 1e-5\n\n[[phases]]\nrecipe = \"1\"\n\n[[phases]]\nrecipe = \"2a\"\nsteps = 3\n";
-        assert_eq!(locate(text, &FieldPath::parse("stage")), Some(1));
-        assert_eq!(locate(text, &FieldPath::parse("optim.lr")), Some(4));
-        assert_eq!(locate(text, &FieldPath::parse("phases[1].steps")), Some(11));
+        assert_eq!(locate(text, &FieldPath::parse("stage")), Some((1, true)));
+        assert_eq!(locate(text, &FieldPath::parse("optim.lr")), Some((4, true)));
+        assert_eq!(
+            locate(text, &FieldPath::parse("phases[1].steps")),
+            Some((11, true))
+        );
         // A missing leaf points at the deepest part that exists.
-        assert_eq!(locate(text, &FieldPath::parse("optim.eps")), Some(3));
+        assert_eq!(
+            locate(text, &FieldPath::parse("optim.eps")),
+            Some((3, false))
+        );
         assert_eq!(locate(text, &FieldPath::parse("schedule")), None);
     }
 

@@ -188,6 +188,48 @@ fn the_three_smoke_stages_chain_and_freezing_holds() {
     );
     let (_, moved) = changed(&c2, &c3, |g| g == Group::Expert);
     assert!(moved > 0, "stage 3 did not train the expert");
+
+    // Optimizer state exists for exactly the trainable parameters.
+    for (ckpt, stage) in [
+        (&c1, Stage::RepresentationAlignment),
+        (&c3, Stage::RoboticFineTuning),
+    ] {
+        let bytes = std::fs::read(ckpt.join(checkpoint::OPTIMIZER)).unwrap();
+        let state = SafeTensors::deserialize(&bytes).unwrap();
+        let paths: std::collections::BTreeSet<String> = state
+            .names()
+            .iter()
+            .map(|k| k.rsplit_once(".exp_avg").unwrap().0.to_string())
+            .collect();
+        let trainable: std::collections::BTreeSet<String> = tensors(ckpt)
+            .keys()
+            .filter(|k| stage.trainable().contains(&Group::of(k).unwrap()))
+            .cloned()
+            .collect();
+        assert_eq!(paths, trainable, "{}", ckpt.display());
+    }
+
+    // The exported stage-3 weights have the LoRA adapters folded in: no factor keys, and the
+    // VLM projections differ from the unmerged base.
+    let exported = dir.join("merged.safetensors");
+    let convert = env!("CARGO_BIN_EXE_stpi-convert");
+    let out = Command::new(convert)
+        .args([
+            "export",
+            s3.to_str().unwrap(),
+            "--output",
+            exported.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("LoRA merged"), "{}", text(&out));
+    let bytes = std::fs::read(&exported).unwrap();
+    let merged = SafeTensors::deserialize(&bytes).unwrap();
+    assert!(merged.names().iter().all(|k| !k.contains(".lora.")));
+    let base = tensors(&c3);
+    let q = "llm.layers.0.self_attn.q_proj.weight";
+    assert_ne!(merged.tensor(q).unwrap().data(), base[q].as_slice());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

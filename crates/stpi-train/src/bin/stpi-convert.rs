@@ -4,10 +4,12 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use burn::tensor::Device;
 use clap::{Parser, Subcommand};
-use stpi_model::import::{Checkpoint, Layout, layout::Route};
+use stpi_model::import::{Checkpoint, Layout, layout::Route, save_safetensors};
 use stpi_train::convert::import;
 use stpi_train::device::DeviceChoice;
+use stpi_train::trained::Trained;
 
 /// Import published safetensors checkpoints into ST-π's modules.
 ///
@@ -24,6 +26,8 @@ use stpi_train::device::DeviceChoice;
 ///       --model-config tests/fixtures/checkpoints/pi05/stpi_model.json --forward
 ///
 ///   stpi-convert import --layout paligemma /data/paligemma-3b-pt-224 --output weights/paligemma.safetensors
+///
+///   stpi-convert export runs/stage3 --output stpi-stage3.safetensors
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
@@ -56,6 +60,14 @@ enum Command {
         /// Device: flex (CPU), cuda:N or wgpu.
         #[arg(long, default_value = "flex")]
         device: DeviceChoice,
+    },
+    /// Write a trained run's weights as one safetensors file, LoRA adapters merged into the
+    /// VLM's projections (the file loads with `--layout native` into a model without LoRA).
+    Export {
+        /// A run folder (its latest checkpoint) or a checkpoint folder.
+        checkpoint: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
     },
     /// List a checkpoint's tensors with dtype and shape, and where each layout would put them.
     Inspect {
@@ -105,6 +117,25 @@ fn run(cli: Cli) -> Result<(), String> {
                 let (outputs, ms) = model.smoke_forward(&device);
                 println!("forward: {outputs} in {ms:.1} ms");
             }
+            Ok(())
+        }
+        Command::Export { checkpoint, output } => {
+            let trained =
+                Trained::load(&checkpoint, &Device::default()).map_err(|e| e.to_string())?;
+            let tmp = output.with_extension("safetensors.tmp");
+            save_safetensors(&trained.model, &tmp, "", None).map_err(|e| e.to_string())?;
+            std::fs::rename(&tmp, &output).map_err(|e| format!("{}: {e}", output.display()))?;
+            println!(
+                "wrote {} from {} (step {}{})",
+                output.display(),
+                trained.dir.display(),
+                trained.state.step,
+                if trained.config.lora.is_some() {
+                    ", LoRA merged"
+                } else {
+                    ""
+                }
+            );
             Ok(())
         }
         Command::Inspect { checkpoint, layout } => {
