@@ -13,6 +13,7 @@ use stpi_data::normalize::{DimStats, NormStats, action_rows};
 use stpi_data::preview::{render, write_png};
 use stpi_data::sample::SampleConfig;
 use stpi_data::source::SampleSource;
+use stpi_data::tokenize::{TextTokenizer, TokenSlot};
 use stpi_data::{DataError, Location};
 
 #[derive(Parser)]
@@ -27,6 +28,7 @@ use stpi_data::{DataError, Location};
         Typical use:\n  \
         stpi-data check datasets/lerobot_v30_star\n  \
         stpi-data sample configs/data.toml --index 0 --json\n  \
+        stpi-data sample datasets/fixtures.toml --index 3 --tokenizer datasets/tokenizer/tokenizer.json\n  \
         stpi-data stats configs/data.toml --out norm_stats.json\n  \
         stpi-data preview datasets/lerobot_v30_star --index 5 --out sheet.png"
 )]
@@ -59,6 +61,16 @@ enum Command {
         /// Print the sample as JSON instead of a readable summary.
         #[arg(long)]
         json: bool,
+        /// Also show the token slots the model reads (SPEC §3.5): the instruction and each
+        /// prompt's caption, with their masks and how many tokens did not fit.
+        #[arg(long, value_name = "TOKENIZER_JSON")]
+        tokenizer: Option<PathBuf>,
+        /// Instruction slot width (`max_text_tokens`) for --tokenizer.
+        #[arg(long, default_value_t = 48)]
+        instruction_tokens: usize,
+        /// Caption slot width (EOS included) for --tokenizer.
+        #[arg(long, default_value_t = 16)]
+        caption_tokens: usize,
     },
     /// Compute action normalisation statistics (mean, std, q01, q99 per dimension) over every
     /// valid action step of the config's episode sources, and warn about near-constant
@@ -147,28 +159,67 @@ fn locate<'a>(
     ))
 }
 
-fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
+/// How `sample --tokenizer` slots the text.
+struct Slots {
+    tokenizer: TextTokenizer,
+    instruction: usize,
+    caption: usize,
+}
+
+fn run_sample(
+    path: &Path,
+    index: usize,
+    json: bool,
+    slots: Option<Slots>,
+) -> Result<(), DataError> {
     let config = DataConfig::read(path)?;
     let mixture = config.open_sources(path)?;
     let (source, i) = locate(&mixture, index, path)?;
     let (sample, _) = source.sample(i, &config.sample)?;
+    let tokens = match &slots {
+        None => None,
+        Some(s) => Some((
+            s.tokenizer
+                .instruction(&sample.instruction, s.instruction)?,
+            sample
+                .prompts
+                .iter()
+                .map(|p| s.tokenizer.caption(&p.description, s.caption))
+                .collect::<Result<Vec<_>, _>>()?,
+        )),
+    };
+    let mut out = String::new();
     if json {
-        let text = serde_json::to_string_pretty(&sample)
+        let mut value = serde_json::to_value(&sample)
             .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
-        println!("{text}");
+        if let Some((instruction, captions)) = &tokens {
+            value["tokens"] =
+                serde_json::json!({ "instruction": instruction, "captions": captions });
+        }
+        out = serde_json::to_string_pretty(&value)
+            .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+        out.push('\n');
+        print_all(&out);
         return Ok(());
     }
-    println!("dataset      {}", source.root().display());
-    println!("episode      {}  frame {}", sample.episode, sample.frame);
-    println!("instruction  {:?}", sample.instruction);
-    println!(
+    let mut line = |text: String| {
+        out.push_str(&text);
+        out.push('\n');
+    };
+    line(format!("dataset      {}", source.root().display()));
+    line(format!(
+        "episode      {}  frame {}",
+        sample.episode, sample.frame
+    ));
+    line(format!("instruction  {:?}", sample.instruction));
+    line(format!(
         "window       frames {:?}  t {:?} s",
         sample.window_frames, sample.timestamps
-    );
+    ));
     for (k, p) in sample.prompts.iter().enumerate() {
-        match p.valid {
-            false => println!("prompt {}     (padding)", k + 1),
-            true => println!(
+        line(match p.valid {
+            false => format!("prompt {}     (padding)", k + 1),
+            true => format!(
                 "prompt {}     {:?}  target {:?} mask {:?}  duration {:.3} s{}",
                 k + 1,
                 p.description,
@@ -177,17 +228,49 @@ fn run_sample(path: &Path, index: usize, json: bool) -> Result<(), DataError> {
                 p.duration_s,
                 if p.duration_mask { "" } else { " (masked)" }
             ),
-        }
+        });
     }
     let dim = config.sample.action_dim;
     for (h, valid) in sample.actions.step_mask.iter().enumerate() {
         let row = &sample.actions.values[h * dim..h * dim + 8];
-        match valid {
-            true => println!("action {h:<3}   {row:?}"),
-            false => println!("action {h:<3}   (masked)"),
+        line(match valid {
+            true => format!("action {h:<3}   {row:?}"),
+            false => format!("action {h:<3}   (masked)"),
+        });
+    }
+    if let Some((instruction, captions)) = &tokens {
+        let show = |slot: &TokenSlot| {
+            let valid: Vec<u32> = slot.ids[..slot.len()].to_vec();
+            let cut = match slot.truncated {
+                0 => String::new(),
+                n => format!("  ({n} token(s) did not fit)"),
+            };
+            format!("{valid:?} + {} pad{cut}", slot.ids.len() - slot.len())
+        };
+        line(format!("tokens       instruction {}", show(instruction)));
+        for (k, (slot, prompt)) in captions.iter().zip(&sample.prompts).enumerate() {
+            line(match prompt.valid {
+                true => format!("tokens       caption {} {}", k + 1, show(slot)),
+                false => format!("tokens       caption {} (padding, masked)", k + 1),
+            });
         }
     }
+    print_all(&out);
     Ok(())
+}
+
+/// Writes `text` to stdout; a closed pipe (`stpi-data sample … | head`) ends the output quietly
+/// instead of panicking as `println!` does.
+fn print_all(text: &str) {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    if let Err(e) = stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+        && e.kind() != std::io::ErrorKind::BrokenPipe
+    {
+        eprintln!("error: writing to stdout: {e}");
+    }
 }
 
 fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Result<(), DataError> {
@@ -265,7 +348,20 @@ fn main() -> ExitCode {
             config,
             index,
             json,
-        } => run_sample(&config, index, json).map(|()| true),
+            tokenizer,
+            instruction_tokens,
+            caption_tokens,
+        } => tokenizer
+            .map(|path| {
+                TextTokenizer::open(&path).map(|tokenizer| Slots {
+                    tokenizer,
+                    instruction: instruction_tokens,
+                    caption: caption_tokens,
+                })
+            })
+            .transpose()
+            .and_then(|slots| run_sample(&config, index, json, slots))
+            .map(|()| true),
         Command::Stats { config, out } => run_stats(&config, &out).map(|()| true),
         Command::Preview {
             dataset,
