@@ -12,6 +12,7 @@ use std::thread::JoinHandle;
 
 use serde::{Deserialize, Serialize};
 
+use crate::episode::Episode;
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
 use crate::preprocess::resize_with_pad;
@@ -166,25 +167,33 @@ pub fn load_sample(
     loader: &LoaderConfig,
 ) -> Result<(Sample, Vec<f32>, Vec<bool>)> {
     let (sample, episode) = source.sample(index, sample_config)?;
+    let (images, view_mask) = load_window(&episode, &sample.window_frames, loader)?;
+    Ok((sample, images, view_mask))
+}
+
+/// The pixels of window frames `frames` of `episode` as a sample holds them: [W, V, 3, S, S]
+/// in [0, 1], and [V] true for the views the episode has (the rest stay black). Inference
+/// uses it to observe any frame, covered by a sub-task or not, exactly as training did.
+pub fn load_window(
+    episode: &Episode,
+    frames: &[usize],
+    loader: &LoaderConfig,
+) -> Result<(Vec<f32>, Vec<bool>)> {
     let s = loader.image_size as usize;
     let per_image = 3 * s * s;
-    let w = sample.window_frames.len();
+    let w = frames.len();
     let mut images = vec![0.0f32; w * loader.views * per_image];
     let mut view_mask = vec![false; loader.views];
     let at = Location::at(&episode.source).episode(episode.key.clone());
     for (v, view) in episode.views.iter().take(loader.views).enumerate() {
         view_mask[v] = true;
-        let frames = frames_rgb(
-            &view.frames,
-            &at.clone().field(view.name.clone()),
-            &sample.window_frames,
-        )?;
-        for (f, img) in frames.iter().enumerate() {
+        let decoded = frames_rgb(&view.frames, &at.clone().field(view.name.clone()), frames)?;
+        for (f, img) in decoded.iter().enumerate() {
             let o = (f * loader.views + v) * per_image;
             images[o..o + per_image].copy_from_slice(&resize_with_pad(img, loader.image_size));
         }
     }
-    Ok((sample, images, view_mask))
+    Ok((images, view_mask))
 }
 
 struct Shared {

@@ -91,6 +91,22 @@ impl DimStats {
             *v = ((f64::from(*v) - self.mean[d]) / (self.std[d] + EPS)) as f32;
         }
     }
+
+    /// The inverse of [`quantile_normalize`](Self::quantile_normalize): model outputs back to
+    /// action units (padding dims pass through).
+    pub fn quantile_denormalize(&self, x: &mut [f32]) {
+        for (d, v) in x.iter_mut().enumerate().take(self.mean.len()) {
+            let (lo, hi) = (self.q01[d], self.q99[d]);
+            *v = ((f64::from(*v) + 1.0) / 2.0 * (hi - lo + EPS) + lo) as f32;
+        }
+    }
+
+    /// The inverse of [`zscore_normalize`](Self::zscore_normalize).
+    pub fn zscore_denormalize(&self, x: &mut [f32]) {
+        for (d, v) in x.iter_mut().enumerate().take(self.mean.len()) {
+            *v = (f64::from(*v) * (self.std[d] + EPS) + self.mean[d]) as f32;
+        }
+    }
 }
 
 /// The real action dims of every valid action step (each frame of a sub-task that has a next
@@ -131,5 +147,23 @@ mod tests {
         let mut z = [50.0f32 + 850f32.sqrt()];
         s.zscore_normalize(&mut z);
         assert!((z[0] - 1.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn denormalisations_invert_the_normalisations() {
+        let rows: Vec<Vec<f64>> = (0..=100)
+            .map(|i| vec![0.01 * f64::from(i), -3.0 + f64::from(i % 7)])
+            .collect();
+        let s = DimStats::compute(&rows);
+        let original = [0.37f32, 1.5, 42.0];
+        let mut x = original;
+        s.quantile_normalize(&mut x);
+        s.quantile_denormalize(&mut x);
+        let mut z = original;
+        s.zscore_normalize(&mut z);
+        s.zscore_denormalize(&mut z);
+        for (got, want) in x.iter().chain(&z).zip(original.iter().chain(&original)) {
+            assert!((got - want).abs() < 1e-5, "{x:?} {z:?}");
+        }
     }
 }

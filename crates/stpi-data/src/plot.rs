@@ -1,6 +1,8 @@
 //! Loss curves as a PNG, written by the trainer at the end of a run so that a run can be judged
 //! without a notebook: one panel, one colour per series, a legend, tick-labelled axes and an
-//! optional log-y scale. Drawn with the crate's `canvas` module and written with [`write_png`].
+//! optional log-y scale. [`plot_paths`] draws 3D paths (`stpi-infer`'s predicted and recorded
+//! end-effector trajectories) as two such panels, top and side view. Drawn with the crate's
+//! `canvas` module and written with [`write_png`].
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -67,6 +69,92 @@ struct Axis {
 /// are left out; points with a non-finite coordinate, or y ≤ 0 when `log_y`, are skipped and
 /// their count shown in the legend.
 pub fn plot_curves(path: &Path, title: &str, series: &[Series], log_y: bool) -> Result<()> {
+    let mut canvas = Canvas::new(WIDTH, HEIGHT, PAPER);
+    let frame = Frame {
+        x: 0,
+        y: 0,
+        width: WIDTH,
+        height: HEIGHT,
+    };
+    draw_panel(&mut canvas, frame, title, "step", series, log_y, 0.0);
+    write_png(path, &canvas.into_image())
+}
+
+/// One named 3D path (metres), e.g. an end-effector trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Path3 {
+    pub name: String,
+    pub points: Vec<[f64; 3]>,
+}
+
+/// 3D paths as two side-by-side projections, x–y (top view) and x–z (side view), each with
+/// linear axes in metres (each spanning at least 2 cm), written to `path` as a 1600×516 PNG. Each path keeps its colour in
+/// both panels; non-finite points are skipped as in [`plot_curves`].
+pub fn plot_paths(path: &Path, title: &str, paths: &[Path3]) -> Result<()> {
+    let band = GAP + LINE;
+    let mut canvas = Canvas::new(2 * WIDTH, HEIGHT + band, PAPER);
+    canvas.text(
+        (2 * WIDTH).saturating_sub(text_width(title)) / 2,
+        GAP,
+        title,
+        INK,
+    );
+    for (panel, (axis, name)) in [
+        (1, "top view: y (m) against x (m)"),
+        (2, "side view: z (m) against x (m)"),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let series: Vec<Series> = paths
+            .iter()
+            .map(|p| Series {
+                name: p.name.clone(),
+                points: p.points.iter().map(|q| (q[0], q[axis])).collect(),
+            })
+            .collect();
+        let frame = Frame {
+            x: panel * WIDTH,
+            y: band,
+            width: WIDTH,
+            height: HEIGHT,
+        };
+        draw_panel(
+            &mut canvas,
+            frame,
+            name,
+            "x (m)",
+            &series,
+            false,
+            MIN_PATH_SPAN,
+        );
+    }
+    write_png(path, &canvas.into_image())
+}
+
+/// Path axes span at least this many metres, so that a path that barely moves is drawn as
+/// barely moving rather than stretched across the panel.
+const MIN_PATH_SPAN: f64 = 0.02;
+
+/// Where a panel goes on the canvas: its top-left corner and size in pixels.
+#[derive(Clone, Copy)]
+struct Frame {
+    x: usize,
+    y: usize,
+    width: usize,
+    height: usize,
+}
+
+/// One panel in `frame`: title, grid, ticks, the curves and their legend on the right.
+fn draw_panel(
+    canvas: &mut Canvas,
+    frame: Frame,
+    title: &str,
+    x_name: &str,
+    series: &[Series],
+    log_y: bool,
+    min_span: f64,
+) {
     let kept: Vec<Kept> = series
         .iter()
         .filter(|s| !s.points.is_empty())
@@ -74,13 +162,13 @@ pub fn plot_curves(path: &Path, title: &str, series: &[Series], log_y: bool) -> 
         .collect();
     let xs = || kept.iter().flat_map(|s| s.points.iter().map(|p| p.0));
     let ys = || kept.iter().flat_map(|s| s.points.iter().map(|p| p.1));
-    let x = linear_axis(xs(), 0.0);
+    let x = at_least(linear_axis(xs(), 0.0), min_span);
     // Linear y gets a 5% margin so that a curve does not run along the frame; a log axis is
     // widened to whole decades anyway.
     let y = if log_y {
         log_axis(ys(), MAX_DECADES)
     } else {
-        linear_axis(ys(), 0.05)
+        at_least(linear_axis(ys(), 0.05), min_span)
     };
 
     let legend: Vec<String> = kept.iter().map(legend_label).collect();
@@ -91,17 +179,16 @@ pub fn plot_curves(path: &Path, title: &str, series: &[Series], log_y: bool) -> 
         .map(|t| t.1.chars().count())
         .max()
         .unwrap_or(0);
-    let left = GAP + y_label_chars * ADVANCE + GAP + TICK;
-    let right = WIDTH - 1 - (GAP + SWATCH_W + GAP + legend_chars * ADVANCE + GAP);
-    let top = GAP + LINE + GAP;
-    let bottom = HEIGHT - 1 - (TICK + GAP + LINE + LINE + GAP);
+    let left = frame.x + GAP + y_label_chars * ADVANCE + GAP + TICK;
+    let right = frame.x + frame.width - 1 - (GAP + SWATCH_W + GAP + legend_chars * ADVANCE + GAP);
+    let top = frame.y + GAP + LINE + GAP;
+    let bottom = frame.y + frame.height - 1 - (TICK + GAP + LINE + LINE + GAP);
     let px = |v: f64| left + scale(v, &x, right - left);
     let py = |v: f64| bottom - scale(v, &y, bottom - top);
 
-    let mut canvas = Canvas::new(WIDTH, HEIGHT, PAPER);
     canvas.text(
-        (WIDTH.saturating_sub(text_width(title))) / 2,
-        GAP,
+        frame.x + (frame.width.saturating_sub(text_width(title))) / 2,
+        frame.y + GAP,
         title,
         INK,
     );
@@ -119,7 +206,6 @@ pub fn plot_curves(path: &Path, title: &str, series: &[Series], log_y: bool) -> 
         let lx = left - TICK - GAP - text_width(label);
         canvas.text(lx, at.saturating_sub(GLYPH_H / 2), label, INK);
     }
-    let x_name = "step";
     let x_name_at = (left + right).saturating_sub(text_width(x_name)) / 2;
     canvas.text(x_name_at, bottom + TICK + GAP + LINE, x_name, INK);
     for (a, b) in [
@@ -145,7 +231,6 @@ pub fn plot_curves(path: &Path, title: &str, series: &[Series], log_y: bool) -> 
         canvas.fill(right + GAP, row, SWATCH_W, GLYPH_H, colour);
         canvas.text(right + GAP + SWATCH_W + GAP, row, label, INK);
     }
-    write_png(path, &canvas.into_image())
 }
 
 /// Reads a trainer `metrics.jsonl` (one JSON object per line, with a numeric `step`) and plots
@@ -237,6 +322,20 @@ fn linear_axis(values: impl Iterator<Item = f64>, margin: f64) -> Axis {
     }
     let pad = margin * (hi - lo);
     let (lo, hi) = (lo - pad, hi + pad);
+    Axis {
+        lo,
+        hi,
+        ticks: nice_ticks(lo, hi),
+    }
+}
+
+/// `axis` widened about its centre to span at least `span`.
+fn at_least(axis: Axis, span: f64) -> Axis {
+    if axis.hi - axis.lo >= span {
+        return axis;
+    }
+    let mid = (axis.lo + axis.hi) / 2.0;
+    let (lo, hi) = (mid - span / 2.0, mid + span / 2.0);
     Axis {
         lo,
         hi,
@@ -458,6 +557,46 @@ mod tests {
             err.contains("line 1, field `step`: expected a number"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn paths_are_drawn_in_both_projections_in_the_same_colour() {
+        let path = scratch("paths.png");
+        let line: Vec<[f64; 3]> = (0..20).map(|i| [0.01 * i as f64, 0.0, 0.5]).collect();
+        let arc: Vec<[f64; 3]> = (0..20)
+            .map(|i| {
+                let a = i as f64 / 10.0;
+                [0.1 * a.cos(), 0.1 * a.sin(), 0.5 + 0.02 * a]
+            })
+            .collect();
+        let paths = [
+            Path3 {
+                name: "recorded".into(),
+                points: line,
+            },
+            Path3 {
+                name: "predicted".into(),
+                points: arc,
+            },
+        ];
+        plot_paths(&path, "episode 0", &paths).unwrap();
+        let (w, h, pixels) = decode(&path);
+        assert_eq!((w, h), (2 * WIDTH as u32, (HEIGHT + GAP + LINE) as u32));
+        // Both colours show in each half, beyond their legend swatches.
+        let half = |left: bool| -> Vec<u8> {
+            pixels
+                .chunks_exact(3 * w as usize)
+                .flat_map(|row| {
+                    let (a, b) = row.split_at(3 * WIDTH);
+                    if left { a } else { b }.to_vec()
+                })
+                .collect()
+        };
+        for side in [true, false] {
+            let part = half(side);
+            assert!(count(&part, PALETTE[0]) > SWATCH_W * GLYPH_H + 50);
+            assert!(count(&part, PALETTE[1]) > SWATCH_W * GLYPH_H + 50);
+        }
     }
 
     #[test]

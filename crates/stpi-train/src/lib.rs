@@ -3,8 +3,12 @@
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`train`] (the loop), [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a
 //!   batch), [`optimizer`] (AdamW, global-norm clipping), [`replicas`] (data parallelism),
-//!   [`schedule`] (warmup + cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
-//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
+//!   [`schedule`] (warmup + cosine), [`checkpoint`] (SPEC §7, atomic and checksummed),
+//!   [`metrics`] (`metrics.jsonl`), [`table`] (the per-group parameter table), [`trained`] (a
+//!   checkpoint opened as a model);
+//! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
+//!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
+//!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
 //! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`].
 
 pub mod batch;
@@ -13,9 +17,12 @@ pub mod checkpoint;
 pub mod config;
 pub mod convert;
 pub mod device;
+pub mod eval;
+pub mod infer;
 pub mod metrics;
 pub mod objective;
 pub mod optimizer;
+pub mod policy;
 pub mod replicas;
 pub mod schedule;
 pub mod stage;

@@ -1,15 +1,26 @@
-//! `stpi-bench`: throughput of the model's building blocks, printed as one JSON line.
+//! `stpi-bench`: throughput of the model's building blocks and latency of inference, printed
+//! as one JSON line.
+
+use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use stpi_train::bench::{GemmaCase, gemma_forward_backward, matmul_gflops};
+use stpi_model::stpi::StPiConfig;
+use stpi_train::bench::{GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops};
 use stpi_train::device::DeviceChoice;
+use stpi_train::trained::Trained;
 
 /// Time ST-π's building blocks on a chosen device and print the figures as JSON.
 ///
 /// Compare against PyTorch with `scripts/bench_reference.py` using the same flags and thread
 /// count (RAYON_NUM_THREADS here, --threads there); docs/performance.md has the procedure.
+///
+/// Latency of one re-plan of the rolling-horizon scheme (plan, greedy captions, T Euler
+/// steps), on a trained checkpoint or a randomly initialised preset:
+///
+///   stpi-bench infer --checkpoint runs/smoke/stage3 --steps 10
+///   stpi-bench --device cuda:0 infer --preset paper --steps 10
 #[derive(Parser)]
-#[command(version, about, long_about)]
+#[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
     /// Device to run on: flex (CPU), cuda:N (build with --features cuda) or wgpu.
     #[arg(long, default_value = "flex", global = true)]
@@ -42,6 +53,26 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         warmup: usize,
         /// Timed steps; the median is reported.
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+    },
+    /// Latency of one re-plan (plan, greedy captions, T Euler steps) on synthetic inputs.
+    Infer {
+        /// A run or checkpoint folder to time (default: a randomly initialised --preset).
+        #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
+        checkpoint: Option<PathBuf>,
+        /// tiny or paper; ignored with --checkpoint.
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+        /// T: Euler steps per chunk.
+        #[arg(long, default_value_t = 10)]
+        steps: usize,
+        #[arg(long, default_value_t = 1)]
+        batch: usize,
+        /// Untimed repetitions before measuring.
+        #[arg(long, default_value_t = 1)]
+        warmup: usize,
+        /// Timed repetitions; medians are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
     },
@@ -98,6 +129,49 @@ fn main() {
                 "tokens_per_s": timing.tokens_per_s,
                 "peak_rss_mb": timing.peak_rss_mb,
                 "matmul_gflops": matmul_gflops(&device, 10),
+            });
+            println!("{report}");
+        }
+        Command::Infer {
+            checkpoint,
+            preset,
+            steps,
+            batch,
+            warmup,
+            iters,
+        } => {
+            if iters == 0 || steps == 0 || batch == 0 {
+                eprintln!("error: --iters, --steps and --batch must be at least 1");
+                std::process::exit(2);
+            }
+            let model = match &checkpoint {
+                Some(path) => match Trained::load(path, &device) {
+                    Ok(trained) => trained.model,
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        std::process::exit(1);
+                    }
+                },
+                None => {
+                    let config = match preset.as_str() {
+                        "tiny" => StPiConfig::tiny(),
+                        "paper" => StPiConfig::paper(),
+                        other => {
+                            eprintln!("error: --preset {other}: expected tiny or paper");
+                            std::process::exit(2);
+                        }
+                    };
+                    config.init(&device)
+                }
+            };
+            let timing = infer_latency(&model, batch, steps, warmup, iters, &device);
+            let report = serde_json::json!({
+                "impl": "stpi-burn",
+                "device": format!("{:?}", cli.device),
+                "threads": std::env::var("RAYON_NUM_THREADS").ok(),
+                "model": checkpoint.map_or(preset, |p| p.display().to_string()),
+                "shape": model.config.shape,
+                "timing": timing,
             });
             println!("{report}");
         }

@@ -1,0 +1,428 @@
+//! A trained checkpoint made ready to act and to be measured: the model with its tokenizer and
+//! action statistics, checked against each other and against the model, plus the two things
+//! that inference adds to training's forward pass — greedy caption decoding (SPEC §3.5:
+//! captions are teacher-forced in training, "decoded greedily at inference") and the inverse of
+//! the action normalisation (SPEC §3.9).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use stpi_data::actions::ACTION_REAL_DIM;
+use stpi_data::config::SourceConfig;
+use stpi_data::loader::LoaderConfig;
+use stpi_data::normalize::DimStats;
+use stpi_data::sample::SampleConfig;
+use stpi_data::source::{EpisodeSource, SampleSource};
+use stpi_data::tokenize::TextTokenizer;
+use stpi_model::dual_generator::Generators;
+use stpi_model::prompts::PromptMask;
+use stpi_model::stpi::{Observations, Plan, StPi, TextInputs};
+
+use crate::batch::BatchBuilder;
+use crate::checkpoint::{self, CheckpointError};
+use crate::config::Normalization;
+use crate::train::TrainError;
+use crate::trained::Trained;
+
+/// How to open a checkpoint. `prompt_mask` and `generators` change how a trained model runs
+/// without changing its parameters, so they can be flipped on a checkpoint at inference time
+/// (the paper's mask and generator ablations); K and `observation` change what the model was
+/// trained on and are set in the training config's `[model]` table instead.
+#[derive(Clone, Debug, Default)]
+pub struct OpenOptions {
+    pub prompt_mask: Option<PromptMask>,
+    pub generators: Option<Generators>,
+    /// The folder training ran in: relative paths in the checkpoint's config (tokenizer,
+    /// datasets) are resolved against it. `None`: the current folder.
+    pub root: Option<PathBuf>,
+}
+
+/// `--prompt-mask` as the config spells it.
+pub fn parse_prompt_mask(s: &str) -> Result<PromptMask, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("`{s}`: expected none, bidirectional or causal"))
+}
+
+/// `--generators` as the config spells it.
+pub fn parse_generators(s: &str) -> Result<Generators, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("`{s}`: expected spatial, temporal or both"))
+}
+
+pub struct Policy {
+    pub trained: Trained,
+    /// Loader batches → model tensors, with the checkpoint's tokenizer and action statistics.
+    pub builder: BatchBuilder,
+}
+
+fn refused(message: String) -> TrainError {
+    TrainError::Refused(message)
+}
+
+impl Policy {
+    /// Opens a run folder (its latest checkpoint) or a checkpoint folder: verified against its
+    /// checksums, its `config.toml` and `norm_stats.json` parsed and checked against the model,
+    /// and the tokenizer its config names opened and checked against the vocabulary.
+    pub fn open(path: &Path, device: &Device, options: &OpenOptions) -> Result<Self, TrainError> {
+        if !path.exists() {
+            return Err(refused(format!(
+                "--checkpoint {}: no such folder (give a run folder or one of its \
+                 checkpoints/step-NNNNNNNN folders)",
+                path.display()
+            )));
+        }
+        let mut trained = Trained::load(path, device).map_err(|e| match e {
+            // The checkpoint module's advice is for --resume; here another folder is the way.
+            TrainError::Checkpoint(CheckpointError::Damaged { path, message }) => refused(format!(
+                "{}: checkpoint is damaged: {message}; pass an older checkpoint folder \
+                 (<run>/checkpoints/step-NNNNNNNN) to --checkpoint",
+                path.display()
+            )),
+            other => other,
+        })?;
+        if let Some(root) = &options.root {
+            let data = &mut trained.config.data;
+            data.tokenizer = root.join(&data.tokenizer);
+            for source in &mut data.sources {
+                *source = source.resolved(root);
+            }
+        }
+        let norm_path = trained.dir.join(checkpoint::NORM_STATS);
+        let action_stats = trained.norm_stats.norm_stats.get("actions").cloned();
+        if let Some(stats) = &action_stats {
+            check_action_stats(&norm_path, stats)?;
+        }
+        let config_path = trained.dir.join(checkpoint::CONFIG);
+        let tokenizer_path = &trained.config.data.tokenizer;
+        let tokenizer = TextTokenizer::open(tokenizer_path).map_err(|e| {
+            refused(format!(
+                "{e} (data.tokenizer in {}; {RELATIVE})",
+                config_path.display()
+            ))
+        })?;
+        let vocab = trained.model_config.llm.vocab_size.unwrap_or(0);
+        if tokenizer.vocab_size() > vocab {
+            return Err(refused(format!(
+                "{}: {} has {} tokens but the checkpoint's model has a vocabulary of {vocab}",
+                config_path.display(),
+                tokenizer_path.display(),
+                tokenizer.vocab_size()
+            )));
+        }
+        if let Some(mode) = options.prompt_mask {
+            trained.model.config.prompt_mask = mode;
+            trained.model_config.prompt_mask = mode;
+        }
+        if let Some(generators) = options.generators {
+            trained.model.config.generators = generators;
+            trained.model_config.generators = generators;
+        }
+        let builder = BatchBuilder {
+            config: trained.model_config.clone(),
+            tokenizer,
+            action_stats,
+            normalization: trained.config.data.normalization,
+        };
+        Ok(Policy { trained, builder })
+    }
+
+    pub fn model(&self) -> &StPi {
+        &self.trained.model
+    }
+
+    /// The checkpoint's `norm_stats.json`, for messages.
+    pub fn norm_stats_path(&self) -> PathBuf {
+        self.trained.dir.join(checkpoint::NORM_STATS)
+    }
+
+    /// The action statistics, or a refusal naming `norm_stats.json` for a checkpoint trained
+    /// without actions (stages 1 and 2 on data without robots).
+    pub fn action_stats(&self) -> Result<&DimStats, TrainError> {
+        self.builder.action_stats.as_ref().ok_or_else(|| {
+            refused(format!(
+                "{}: no \"actions\" statistics, so predicted actions cannot be denormalised \
+                 (was this checkpoint trained on data without actions?)",
+                self.norm_stats_path().display()
+            ))
+        })
+    }
+
+    /// A normalised action row (model units) back to action units, in place; the padding dims
+    /// beyond the statistics pass through.
+    pub fn denormalize(&self, stats: &DimStats, row: &mut [f32]) {
+        match self.builder.normalization {
+            Normalization::Quantile => stats.quantile_denormalize(row),
+            Normalization::Zscore => stats.zscore_denormalize(row),
+        }
+    }
+
+    /// The sample shape the model was trained on (W, stride, K, H, action width).
+    pub fn sample_config(&self) -> SampleConfig {
+        let c = &self.trained.model_config;
+        SampleConfig {
+            window: c.shape.frames,
+            stride: self.trained.config.data.stride,
+            prompts: c.shape.prompts,
+            horizon: c.shape.horizon,
+            action_dim: c.action_dim,
+        }
+    }
+
+    /// Image size and views as the loader produced them in training.
+    pub fn loader_config(&self, batch_size: usize) -> LoaderConfig {
+        let c = &self.trained.model_config;
+        LoaderConfig {
+            seed: self.trained.config.seed,
+            batch_size,
+            workers: 1,
+            prefetch: 1,
+            views: c.shape.views,
+            image_size: c.vision.image_size as u32,
+        }
+    }
+
+    /// The checkpoint config's `data.sources`.
+    pub fn sources(&self) -> &[SourceConfig] {
+        &self.trained.config.data.sources
+    }
+
+    /// Episode source `index` of the checkpoint's config, with range and kind checked.
+    pub fn episode_source(&self, index: usize) -> Result<EpisodeSource, TrainError> {
+        let config = self.trained.dir.join(checkpoint::CONFIG);
+        let sources = self.sources();
+        let source = sources.get(index).ok_or_else(|| {
+            refused(format!(
+                "--source {index}: {} has {} data source(s) (0..={}): {}",
+                config.display(),
+                sources.len(),
+                sources.len().saturating_sub(1),
+                list_sources(sources)
+            ))
+        })?;
+        let opened = source
+            .open_episodes()
+            .map_err(|e| source_error(&config, index, &e))?;
+        opened.ok_or_else(|| {
+            refused(format!(
+                "--source {index}: {} is a ScanNet source, which has no robot episodes; pick \
+                 one of: {}",
+                source.path().display(),
+                list_sources(sources)
+            ))
+        })
+    }
+}
+
+/// Every source of `sources` opened for sampling, with errors naming the config field.
+pub fn open_sources(
+    sources: &[SourceConfig],
+    config: &Path,
+) -> Result<Vec<Arc<dyn SampleSource>>, TrainError> {
+    sources
+        .iter()
+        .enumerate()
+        .map(|(i, s)| s.open().map_err(|e| source_error(config, i, &e)))
+        .collect()
+}
+
+const RELATIVE: &str = "relative paths in a checkpoint's config are relative to the folder \
+                        training ran in: run from there, or pass that folder as --root";
+
+fn source_error(config: &Path, index: usize, e: &stpi_data::DataError) -> TrainError {
+    refused(format!(
+        "{e} (data.sources[{index}] in {}; {RELATIVE})",
+        config.display()
+    ))
+}
+
+fn list_sources(sources: &[SourceConfig]) -> String {
+    sources
+        .iter()
+        .enumerate()
+        .map(|(i, s)| format!("{i} = {}", s.path().display()))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Statistics that can be inverted: one finite value per real action dim, std ≥ 0,
+/// q01 ≤ q99. (`Trained::load` has checked that the four vectors agree in length.)
+fn check_action_stats(path: &Path, stats: &DimStats) -> Result<(), TrainError> {
+    let bad = |message: String| TrainError::Io {
+        path: path.to_path_buf(),
+        message,
+    };
+    if stats.mean.len() != ACTION_REAL_DIM {
+        return Err(bad(format!(
+            "\"actions\" has {} dims; expected the {ACTION_REAL_DIM} real action dims of SPEC \
+             §3.9 (Δx, Δθ, gripper, Δt)",
+            stats.mean.len()
+        )));
+    }
+    for d in 0..ACTION_REAL_DIM {
+        let (mean, std, lo, hi) = (stats.mean[d], stats.std[d], stats.q01[d], stats.q99[d]);
+        if ![mean, std, lo, hi].iter().all(|v| v.is_finite()) || std < 0.0 || lo > hi {
+            return Err(bad(format!(
+                "\"actions\" dim {d} has mean {mean}, std {std}, q01 {lo}, q99 {hi}; expected \
+                 finite values with std ≥ 0 and q01 ≤ q99"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Captions decoded greedily, with the plan and head outputs of the same observation.
+pub struct Decoded {
+    /// The plan of the first decoding pass. Captions are attended only by later tokens of the
+    /// same caption (SPEC §3.5), so the prefix, the prompt blocks and everything the action
+    /// expert reads are identical in every pass: this plan serves the heads and the sampler.
+    pub plan: Plan,
+    /// [batch · K · caption_tokens]: decoded ids up to and including EOS, PAD after.
+    pub ids: Vec<u32>,
+    /// Same layout: true for the decoded tokens (EOS included).
+    pub valid: Vec<bool>,
+    /// [batch · K]: whether the caption ended with EOS within its slots.
+    pub ended: Vec<bool>,
+    /// [batch · K · 6]: box centre and size in metres.
+    pub spatial: Vec<f32>,
+    /// [batch · K]: remaining duration in seconds.
+    pub temporal: Vec<f32>,
+}
+
+/// Greedy decoding of all K captions at once: pass i runs the VLM with the tokens decoded so
+/// far (slots ≥ i invalid) and takes the argmax of caption slot i's logits. Caption k's token
+/// i + 1 is predicted from its token i (SPEC §3.6), and captions do not see each other, so the
+/// K captions decode independently; a caption stops at EOS. At most `caption_tokens` VLM
+/// forwards; the model has no incremental KV decoding, so each pass reruns the sequence.
+pub fn decode_greedy(
+    model: &StPi,
+    observations: &Observations,
+    text: &TextInputs,
+    eos: u32,
+    pad: u32,
+) -> Decoded {
+    let [batch, k, c] = text.caption_ids.dims();
+    let device = text.caption_ids.device();
+    let mut ids = vec![pad; batch * k * c];
+    let mut valid = vec![false; batch * k * c];
+    let mut ended = vec![false; batch * k];
+    let mut first: Option<(Plan, Vec<f32>, Vec<f32>)> = None;
+    for i in 0..c {
+        if ended.iter().all(|&e| e) {
+            break;
+        }
+        let ids_i64: Vec<i64> = ids.iter().map(|&t| i64::from(t)).collect();
+        let inputs = TextInputs {
+            instruction_ids: text.instruction_ids.clone(),
+            caption_ids: Tensor::<3, Int>::from_data(
+                TensorData::new(ids_i64, [batch, k, c]),
+                &device,
+            ),
+            prefix_valid: text.prefix_valid.clone(),
+            caption_valid: valid.clone(),
+        };
+        let plan = model.plan(observations, inputs);
+        let readout = model.readout(&plan);
+        // [b, K, C, vocab] → slot i → [b, K, 1, 1]
+        let next: Vec<i64> = readout
+            .caption_logits
+            .narrow(2, i, 1)
+            .argmax(3)
+            .into_data()
+            .iter::<i64>()
+            .collect();
+        for (p, &token) in next.iter().enumerate() {
+            if ended[p] {
+                continue;
+            }
+            let token = token as u32;
+            ids[p * c + i] = token;
+            valid[p * c + i] = true;
+            ended[p] = token == eos;
+        }
+        if first.is_none() {
+            first = Some((plan, to_vec(readout.spatial), to_vec(readout.temporal)));
+        }
+    }
+    let (plan, spatial, temporal) = first.expect("caption_tokens ≥ 1 (validated)");
+    Decoded {
+        plan,
+        ids,
+        valid,
+        ended,
+        spatial,
+        temporal,
+    }
+}
+
+/// A float tensor's values, row-major.
+pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().iter::<f32>().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::TensorData;
+    use stpi_model::stpi::StPiConfig;
+
+    use super::*;
+    use crate::bench::synthetic_inputs;
+
+    const EOS: u32 = 1;
+    const PAD: u32 = 0;
+
+    /// Teacher-forcing the greedy captions reproduces them (the argmax at every decoded slot
+    /// is the decoded token), and the decoding plan's heads and actions equal those of a plan
+    /// with the captions filled in: captions change nothing the heads or the expert read.
+    #[test]
+    fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
+        let device = Device::default();
+        let config = StPiConfig::tiny();
+        device.seed(3);
+        let model = config.init(&device);
+        let (obs, text) = synthetic_inputs(&config, 2, &device);
+        let decoded = decode_greedy(&model, &obs, &text, EOS, PAD);
+        let [b, k, c] = text.caption_ids.dims();
+        assert_eq!(decoded.ids.len(), b * k * c);
+
+        let forced = TextInputs {
+            caption_ids: Tensor::from_data(
+                TensorData::new(
+                    decoded
+                        .ids
+                        .iter()
+                        .map(|&t| i64::from(t))
+                        .collect::<Vec<_>>(),
+                    [b, k, c],
+                ),
+                &device,
+            ),
+            caption_valid: decoded.valid.clone(),
+            ..text.clone()
+        };
+        let plan = model.plan(&obs, forced);
+        let readout = model.readout(&plan);
+        let argmax: Vec<i64> = readout
+            .caption_logits
+            .argmax(3)
+            .into_data()
+            .iter::<i64>()
+            .collect();
+        for (i, &valid) in decoded.valid.iter().enumerate() {
+            if valid {
+                assert_eq!(argmax[i], i64::from(decoded.ids[i]), "slot {i}");
+            }
+        }
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+        assert!(close(&decoded.spatial, &to_vec(readout.spatial)));
+        assert!(close(&decoded.temporal, &to_vec(readout.temporal)));
+        let a = to_vec(stpi_model::flow::sample_actions(
+            &model,
+            &decoded.plan,
+            3,
+            7,
+        ));
+        let b = to_vec(stpi_model::flow::sample_actions(&model, &plan, 3, 7));
+        assert!(close(&a, &b));
+    }
+}
