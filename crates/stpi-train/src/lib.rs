@@ -1,11 +1,11 @@
 //! The ST-π trainer and its tools.
 //!
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
-//!   [`train`] (the loop), [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a
-//!   batch), [`optimizer`] (AdamW, global-norm clipping), [`replicas`] (data parallelism),
-//!   [`schedule`] (warmup + cosine), [`checkpoint`] (SPEC §7, atomic and checksummed),
-//!   [`metrics`] (`metrics.jsonl`), [`table`] (the per-group parameter table), [`trained`] (a
-//!   checkpoint opened as a model);
+//!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
+//!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
+//!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
+//!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
+//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
@@ -25,6 +25,7 @@ pub mod optimizer;
 pub mod policy;
 pub mod replicas;
 pub mod schedule;
+pub mod setup;
 pub mod stage;
 pub mod table;
 pub mod train;

@@ -79,6 +79,57 @@ impl MetricsLog {
     }
 }
 
+/// Loss values summed over the micro-batches of a step.
+#[derive(Default)]
+pub struct LossSums {
+    n: usize,
+    total: f32,
+    parts: [Option<f32>; 4],
+}
+
+impl LossSums {
+    pub fn add(&mut self, log: &stpi_losses::LossLog) {
+        self.n += 1;
+        self.total += log.total;
+        for (sum, value) in self
+            .parts
+            .iter_mut()
+            .zip([log.lm, log.spatial, log.temporal, log.flow])
+        {
+            if let Some(v) = value {
+                *sum = Some(sum.unwrap_or(0.0) + v);
+            }
+        }
+    }
+
+    /// The step's line: each term the mean over the micro-batches.
+    pub fn metrics(
+        &self,
+        step: u64,
+        phase: &str,
+        lr: f64,
+        grad_norm: f64,
+        samples_per_s: f64,
+        skipped: bool,
+    ) -> StepMetrics {
+        let n = self.n.max(1) as f32;
+        let [lm, spatial, temporal, flow] = self.parts.map(|p| p.map(|v| v / n));
+        StepMetrics {
+            step,
+            phase: phase.into(),
+            loss: self.total / n,
+            lm,
+            spatial,
+            temporal,
+            flow,
+            lr,
+            grad_norm,
+            samples_per_s,
+            skipped,
+        }
+    }
+}
+
 /// Every line of a metrics file, for tests and tools.
 pub fn read(path: &Path) -> std::io::Result<Vec<StepMetrics>> {
     let file = File::open(path)?;

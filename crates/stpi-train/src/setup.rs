@@ -1,0 +1,432 @@
+//! Everything a run decides before its first step: the config checked, the run folder claimed
+//! (or the checkpoint to resume checked against the config), the model built and loaded, the
+//! action statistics, the tokenizer checked against the vocabulary, the optimizer state and the
+//! loader positioned where the run left off.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::{Device, Tensor};
+use indicatif::ProgressBar;
+use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
+use stpi_data::normalize::{DimStats, NormStats, action_rows};
+use stpi_data::sample::SampleConfig;
+use stpi_data::tokenize::TextTokenizer;
+use stpi_model::import::{Checkpoint, Layout, import_into};
+use stpi_model::lora::{LoraConfig, apply_lora};
+use stpi_model::stpi::{StPi, StPiConfig};
+
+use crate::batch::BatchBuilder;
+use crate::checkpoint::{self, TrainerState};
+use crate::config::{FieldPath, LoadedConfig, Phase, StageNumber, TrainConfig, model_config};
+use crate::optimizer::AdamW;
+use crate::train::{ResumeFrom, TrainError, TrainOptions, refused};
+use crate::trained::{Trained, load_native};
+
+/// A run ready for its next step.
+pub struct Setup {
+    pub loaded: LoadedConfig,
+    pub stage: StageNumber,
+    pub phases: Vec<Phase>,
+    pub model_config: StPiConfig,
+    pub run_dir: PathBuf,
+    /// The resolved config as saved in every checkpoint.
+    pub config_toml: String,
+    pub norm_stats_json: String,
+    pub optim: AdamW,
+    pub builder: BatchBuilder,
+    /// Where the run stands: steps done, loader cursor, skipped steps.
+    pub step: u64,
+    pub cursor: Cursor,
+    pub skipped: u64,
+    /// The checkpoint resumed from, if any.
+    pub resumed: Option<PathBuf>,
+}
+
+impl Setup {
+    pub fn total_steps(&self) -> u64 {
+        self.phases.iter().map(|p| p.steps).sum()
+    }
+
+    pub fn config(&self) -> &TrainConfig {
+        &self.loaded.config
+    }
+
+    /// The loader, started at the run's cursor.
+    pub fn loader(&self) -> Result<Loader, TrainError> {
+        let config = self.config();
+        let mixture = Mixture {
+            sources: config
+                .data
+                .sources
+                .iter()
+                .map(|s| Ok((s.open()?, s.weight())))
+                .collect::<stpi_data::Result<_>>()?,
+        };
+        let m = &self.model_config;
+        let sample = SampleConfig {
+            window: m.shape.frames,
+            stride: config.data.stride,
+            prompts: m.shape.prompts,
+            horizon: m.shape.horizon,
+            action_dim: m.action_dim,
+        };
+        let loader = LoaderConfig {
+            seed: config.seed,
+            batch_size: config.data.batch_size,
+            workers: config.data.workers,
+            prefetch: config.data.prefetch,
+            views: m.shape.views,
+            image_size: m.vision.image_size as u32,
+        };
+        Ok(Loader::start(mixture, sample, loader, self.cursor)?)
+    }
+}
+
+/// Prepares the run `options` describe on `device` (autodiff, the first replica's), and its
+/// model.
+pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), TrainError> {
+    let loaded = LoadedConfig::load(&options.config)?;
+    loaded.validate()?;
+    loaded.check_inputs()?;
+    let stage = loaded.stage(options.stage.as_deref())?;
+    let phases = loaded.phases(stage)?;
+    let model_config = loaded.model()?;
+    let config = &loaded.config;
+    let run_dir = loaded.run_dir(options.run_dir.as_deref());
+    let config_toml = loaded.resolved_toml();
+
+    if options.resume.is_some() && options.init_from.is_some() {
+        return Err(refused(
+            "--resume continues this run and --init-from starts it from another; give one",
+        ));
+    }
+    if options.restart && options.resume.is_some() {
+        return Err(refused(
+            "--restart starts the run over and --resume continues it; give one",
+        ));
+    }
+    let resumed = match &options.resume {
+        None => {
+            start_fresh(&run_dir, options.restart)?;
+            None
+        }
+        Some(from) => {
+            let dir = match from {
+                ResumeFrom::Latest => checkpoint::latest(&run_dir)?,
+                ResumeFrom::Dir(dir) => dir.clone(),
+            };
+            let state = checkpoint::read_state(&dir)?;
+            check_resumable(&dir, &state, config, &model_config, &config_toml)?;
+            Some((dir, state))
+        }
+    };
+
+    // Built from the seed, then pretrained weights or the previous stage, then LoRA; a resumed
+    // run then overwrites every parameter with its checkpoint.
+    device.seed(config.seed);
+    let mut model = model_config.init(device);
+    if resumed.is_none() {
+        for (i, p) in config.init.pretrained.iter().enumerate() {
+            model = import_pretrained(model, &loaded, i, &p.layout, &p.path)?;
+        }
+        if let Some(dir) = &options.init_from {
+            model = init_from(dir, &model_config, device)?;
+        }
+    }
+    if let Some(lora) = &config.lora {
+        model = apply_lora(model, lora)?;
+    }
+    if let Some((dir, _)) = &resumed {
+        model = load_native(model, &dir.join(checkpoint::MODEL))?;
+    }
+    materialize(&model);
+
+    let norm_stats = match &resumed {
+        Some((dir, _)) => parse_norm_stats(
+            &dir.join(checkpoint::NORM_STATS),
+            &checkpoint::read_text(dir, checkpoint::NORM_STATS)?,
+        )?,
+        None => compute_norm_stats(config)?,
+    };
+    let action_stats = norm_stats.norm_stats.get("actions").cloned();
+    if phases.iter().any(|p| p.loss.flow > 0.0) && action_stats.is_none() {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.sources"),
+                "the flow-matching loss needs action statistics, and no source has actions",
+            )
+            .into());
+    }
+    let tokenizer = TextTokenizer::open(&config.data.tokenizer)?;
+    let vocab = model_config.llm.vocab_size.unwrap_or(0);
+    if tokenizer.vocab_size() > vocab {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.tokenizer"),
+                format!(
+                    "{} has {} tokens but the model's vocabulary has {vocab} rows",
+                    config.data.tokenizer.display(),
+                    tokenizer.vocab_size()
+                ),
+            )
+            .into());
+    }
+    let builder = BatchBuilder {
+        config: model_config.clone(),
+        tokenizer,
+        action_stats,
+        normalization: config.data.normalization,
+    };
+
+    let mut optim = AdamW::new(&config.optim);
+    let (mut step, mut cursor, mut skipped) = (0, Cursor::default(), 0);
+    if let Some((dir, state)) = &resumed {
+        optim
+            .load(&dir.join(checkpoint::OPTIMIZER))
+            .map_err(|e| refused(e.to_string()))?;
+        (step, cursor, skipped) = (state.step, state.cursor, state.skipped_nonfinite);
+    }
+    std::fs::create_dir_all(&run_dir).map_err(|e| TrainError::Io {
+        path: run_dir.clone(),
+        message: e.to_string(),
+    })?;
+    let setup = Setup {
+        norm_stats_json: serde_json::to_string_pretty(&norm_stats).expect("plain data serialises"),
+        stage,
+        phases,
+        model_config,
+        run_dir,
+        config_toml,
+        optim,
+        builder,
+        step,
+        cursor,
+        skipped,
+        resumed: resumed.map(|(dir, _)| dir),
+        loaded,
+    };
+    Ok((setup, model))
+}
+
+/// A new run must not silently overwrite another one's checkpoints: it refuses a run folder
+/// that holds one, unless `restart` clears it.
+fn start_fresh(run_dir: &Path, restart: bool) -> Result<(), TrainError> {
+    let Ok(existing) = checkpoint::latest(run_dir) else {
+        return Ok(());
+    };
+    if !restart {
+        return Err(refused(format!(
+            "{} already holds a run (latest checkpoint {}); continue it with --resume, start \
+             over with --restart (deletes its checkpoints), or choose another --run-dir",
+            run_dir.display(),
+            existing.display()
+        )));
+    }
+    let io = |path: PathBuf| {
+        move |e: std::io::Error| TrainError::Io {
+            path,
+            message: e.to_string(),
+        }
+    };
+    let checkpoints = checkpoint::checkpoints_dir(run_dir);
+    std::fs::remove_dir_all(&checkpoints).map_err(io(checkpoints.clone()))?;
+    for file in ["metrics.jsonl", "loss.png"] {
+        let path = run_dir.join(file);
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(io(path.clone()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Initialises every lazy parameter now, in module order. Left lazy, a parameter would draw its
+/// initial value when first used, so a copy made for another device before that use (a data-
+/// parallel replica) would draw a different value than the original.
+fn materialize(model: &StPi) {
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    model.visit(&mut Touch);
+}
+
+/// A resume must continue the same run: same stage, same model shapes.
+fn check_resumable(
+    dir: &Path,
+    state: &TrainerState,
+    config: &TrainConfig,
+    model: &StPiConfig,
+    config_toml: &str,
+) -> Result<(), TrainError> {
+    if state.stage != config.stage {
+        return Err(refused(format!(
+            "{} is a stage {} checkpoint and this config is for stage {}: --resume continues \
+             the same run; start a new stage from it with --init-from",
+            dir.display(),
+            state.stage,
+            config.stage
+        )));
+    }
+    let saved_text = checkpoint::read_text(dir, checkpoint::CONFIG)?;
+    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| {
+        refused(format!(
+            "{}: {}",
+            dir.join(checkpoint::CONFIG).display(),
+            e.message()
+        ))
+    })?;
+    let shape = |m: &StPiConfig, lora: &Option<LoraConfig>| {
+        let mut t = toml::Table::try_from(m).expect("configs serialise");
+        if let Some(lora) = lora {
+            t.insert(
+                "lora".into(),
+                toml::Value::try_from(lora).expect("serialises"),
+            );
+        }
+        toml::Value::Table(t)
+    };
+    let differences = diff(
+        &shape(&model_config(&saved.model), &saved.lora),
+        &shape(model, &config.lora),
+    );
+    if !differences.is_empty() {
+        return Err(refused(format!(
+            "refusing to resume {}: the config changes the model's shape ({}); resume with the \
+             config the run started with, or start a new run with --init-from",
+            dir.display(),
+            differences.join(", ")
+        )));
+    }
+    if checkpoint::sha256_hex(config_toml.as_bytes()) != state.config_sha256 {
+        let now: toml::Value = toml::from_str(config_toml).expect("written by us");
+        let then: toml::Value = toml::from_str(&saved_text).expect("parsed above");
+        println!(
+            "note: the config differs from the checkpoint's in {}",
+            diff(&then, &now).join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// Dotted paths whose values differ, as `path: old → new`.
+fn diff(old: &toml::Value, new: &toml::Value) -> Vec<String> {
+    fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = match prefix {
+                        "" => k.clone(),
+                        _ => format!("{prefix}.{k}"),
+                    };
+                    flatten(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let (mut a, mut b) = (BTreeMap::new(), BTreeMap::new());
+    flatten("", old, &mut a);
+    flatten("", new, &mut b);
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| {
+            let show = |v: Option<&String>| v.cloned().unwrap_or_else(|| "(unset)".into());
+            format!("{k}: {} → {}", show(a.get(k)), show(b.get(k)))
+        })
+        .collect()
+}
+
+/// Starts from another stage's final weights (LoRA adapters merged), refusing a checkpoint of a
+/// differently shaped model.
+fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, TrainError> {
+    let trained = Trained::load(dir, device)?;
+    if &trained.model_config != config {
+        let to_value = |m: &StPiConfig| toml::Value::try_from(m).expect("configs serialise");
+        return Err(refused(format!(
+            "--init-from {}: its model differs from this config's ({})",
+            trained.dir.display(),
+            diff(&to_value(&trained.model_config), &to_value(config)).join(", ")
+        )));
+    }
+    println!("initialised from {}", trained.dir.display());
+    Ok(trained.model)
+}
+
+fn import_pretrained(
+    model: StPi,
+    loaded: &LoadedConfig,
+    index: usize,
+    layout: &str,
+    path: &Path,
+) -> Result<StPi, TrainError> {
+    let field = |name: &str| FieldPath::parse(&format!("init.pretrained[{index}].{name}"));
+    let layout: Layout = layout
+        .parse()
+        .map_err(|e: String| loaded.field_error(&field("layout"), e))?;
+    let checkpoint = Checkpoint::open(path)?;
+    let (model, report) = import_into(model, &checkpoint, layout, "")?;
+    if !report.unexpected.is_empty() {
+        return Err(loaded
+            .field_error(
+                &field("path"),
+                format!(
+                    "{} has keys the {} layout does not know: {}",
+                    path.display(),
+                    layout.name(),
+                    report.unexpected.join(", ")
+                ),
+            )
+            .into());
+    }
+    println!(
+        "imported {} tensor(s) from {} ({} layout)",
+        report.loaded.len(),
+        path.display(),
+        layout.name()
+    );
+    Ok(model)
+}
+
+fn parse_norm_stats(path: &Path, text: &str) -> Result<NormStats, TrainError> {
+    serde_json::from_str(text).map_err(|e| TrainError::Io {
+        path: path.to_path_buf(),
+        message: format!("not a norm_stats.json ({e})"),
+    })
+}
+
+/// The run's action statistics: the configured file, or computed over every episode source.
+fn compute_norm_stats(config: &TrainConfig) -> Result<NormStats, TrainError> {
+    if let Some(path) = &config.data.norm_stats {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainError::Io {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        return parse_norm_stats(path, &text);
+    }
+    let mut rows = Vec::new();
+    for source in &config.data.sources {
+        if let Some(episodes) = source.open_episodes()? {
+            rows.extend(action_rows(&episodes, &ProgressBar::hidden())?);
+        }
+    }
+    let mut stats = BTreeMap::new();
+    if !rows.is_empty() {
+        let s = DimStats::compute(&rows);
+        let flat = s.near_constant();
+        if !flat.is_empty() {
+            println!(
+                "warning: action dimension(s) {flat:?} are near-constant; quantile \
+                 normalisation will amplify their noise (run `stpi-data stats` for details)"
+            );
+        }
+        stats.insert("actions".to_string(), s);
+    }
+    Ok(NormStats { norm_stats: stats })
+}
