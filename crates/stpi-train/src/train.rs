@@ -83,7 +83,7 @@ pub(crate) fn refused(message: impl Into<String>) -> TrainError {
 /// Runs (or continues) one stage. `interrupt` is raised by Ctrl-C.
 pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, TrainError> {
     let replicas = Replicas::new(&options.devices);
-    let (run, model) = setup(options, replicas.device(0))?;
+    let (run, mut model) = setup(options, replicas.device(0))?;
     let total = run.total_steps();
     if let Some(dir) = &run.resumed {
         println!("resuming {} at step {} of {total}", dir.display(), run.step);
@@ -110,7 +110,6 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         run,
         replicas,
     };
-    let mut model = model;
     let progress = progress_bar(total, trainer.run.step);
     let quiet_every = (total / 10).max(1);
     let mut phase = usize::MAX;
@@ -242,7 +241,7 @@ impl Trainer {
     /// One optimizer step: `accumulation` micro-batches per replica, forward, losses and
     /// backward on each, gradients summed, the global norm clipped, AdamW. Nothing is updated
     /// when a loss or the gradient norm is not finite.
-    fn step(&mut self, model: StPi, phase: usize) -> Result<(StPi, StepReport), TrainError> {
+    fn step(&mut self, mut model: StPi, phase: usize) -> Result<(StPi, StepReport), TrainError> {
         let run = &mut self.run;
         let config = &run.loaded.config;
         let (step, weights) = (run.step, run.phases[phase].loss);
@@ -291,7 +290,6 @@ impl Trainer {
                 nonfinite = Some(format!("gradient norm {grad_norm}"));
             }
         }
-        let mut model = model;
         if nonfinite.is_none() {
             let lr_of = |path: &str| {
                 let peak = Group::of(path)
