@@ -6,7 +6,7 @@
 
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu_approximate;
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -208,6 +208,19 @@ pub struct GemmaAttention {
     pub o_proj: Linear,
 }
 
+/// HF's `gelu_pytorch_tanh`, `0.5·x·(1 + tanh(√(2/π)·(x + 0.044715·x³)))`, computed as
+/// `x·σ(2√(2/π)·x·(1 + 0.044715·x²))`: the same function (`1 + tanh(u) = 2σ(2u)`), but Burn's
+/// `gelu_approximate` cubes through `powf` and Flex's `tanh` is libm's scalar `tanhf`, which
+/// together took ~9 % of a CPU training step; this is 6 elementwise ops instead of 8, none of
+/// them `powf` or `tanh`.
+pub(crate) fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    const TWO_SQRT_2_OVER_PI: f64 =
+        2.0 * core::f64::consts::FRAC_2_SQRT_PI * core::f64::consts::FRAC_1_SQRT_2;
+    let u =
+        (x.clone().square() * (0.044_715 * TWO_SQRT_2_OVER_PI) + TWO_SQRT_2_OVER_PI) * x.clone();
+    sigmoid(u) * x
+}
+
 /// GeGLU with tanh-GELU (`gelu_pytorch_tanh`).
 #[derive(Module, Debug)]
 pub struct GemmaMlp {
@@ -219,7 +232,7 @@ pub struct GemmaMlp {
 impl GemmaMlp {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let gate = gelu_approximate(self.gate_proj.forward(x.clone()));
+        let gate = gelu_tanh(self.gate_proj.forward(x.clone()));
         self.down_proj.forward(gate * self.up_proj.forward(x))
     }
 }

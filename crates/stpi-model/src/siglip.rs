@@ -7,13 +7,13 @@
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
-use burn::tensor::activation::gelu_approximate;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
+use crate::gemma::gelu_tanh;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::layer_norm::LayerNorm;
 
@@ -221,7 +221,7 @@ pub struct SiglipMlp {
 impl SiglipMlp {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2.forward(gelu_approximate(self.fc1.forward(x)))
+        self.fc2.forward(gelu_tanh(self.fc1.forward(x)))
     }
 }
 

@@ -1,17 +1,29 @@
-//! Timing of a Gemma decoder stack's forward + backward, the unit both we and PyTorch
-//! (`scripts/bench_reference.py`) measure, so that the two can be compared as a ratio on the same
-//! machine in the same run; and the latency of one re-plan of the rolling-horizon scheme (plan,
-//! greedy captions, T Euler steps), the figure that decides a robot's control rate.
+//! Timing of a Gemma decoder stack's forward + backward and of a full ST-π training step, the
+//! units both we and PyTorch (`scripts/bench_reference.py`) measure, so that the two can be
+//! compared as a ratio on the same machine in the same run; and the latency of one re-plan of the
+//! rolling-horizon scheme (plan, greedy captions, T Euler steps), the figure that decides a
+//! robot's control rate.
 
+use std::collections::BTreeMap;
 use std::time::Instant;
 
-use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use serde::Serialize;
+use stpi_losses::LossWeights;
 use stpi_model::attention::causal_visibility;
+use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::sample_actions;
 use stpi_model::gemma::GemmaConfig;
-use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
+use stpi_model::siglip::SiglipConfig;
+use stpi_model::stpi::{Observations, SampleShape, StPi, StPiConfig, TextInputs};
+use stpi_model::time_encoder::TimeEncoderConfig;
 
+use crate::batch::{ModelBatch, Targets};
+use crate::config::OptimConfig;
+use crate::objective::{Draw, objective};
+use crate::optimizer::{AdamW, clip_factor, global_grad_norm};
 use crate::policy::decode_greedy;
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
@@ -113,10 +125,225 @@ pub fn matmul_gflops(device: &Device, iters: usize) -> f64 {
 
 /// Peak resident memory of this process (Linux `VmHWM`), in MiB.
 pub fn peak_rss_mb() -> Option<f64> {
+    status_mb("VmHWM:")
+}
+
+/// Resident memory of this process now (Linux `VmRSS`), in MiB.
+pub fn rss_mb() -> Option<f64> {
+    status_mb("VmRSS:")
+}
+
+fn status_mb(key: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let line = status.lines().find(|l| l.starts_with(key))?;
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
+}
+
+/// The mid-size model of the throughput benchmark (91.8 M parameters): every part present at
+/// widths where a 2-core CPU step takes seconds, not minutes. The VLM's Gemma shape is the one
+/// `scripts/bench_reference.py --stpi mid` builds in PyTorch; images are 112² (8×8 patches of 14)
+/// at the paper's W = 4, V = 2, K = 3, M = 4, H = 16, so the VLM sequence is 338 tokens.
+pub fn mid_size() -> StPiConfig {
+    let llm = GemmaConfig {
+        width: 768,
+        depth: 6,
+        mlp_width: 3072,
+        heads: 8,
+        kv_heads: 1,
+        head_dim: 64,
+        vocab_size: Some(8192),
+        ..GemmaConfig::tiny()
+    };
+    let expert = GemmaConfig {
+        width: 384,
+        mlp_width: 1536,
+        vocab_size: None,
+        adarms_cond_width: Some(384),
+        ..llm.clone()
+    };
+    let vision = SiglipConfig {
+        width: 384,
+        depth: 4,
+        mlp_width: 1536,
+        heads: 6,
+        patch_size: 14,
+        image_size: 112,
+        ..SiglipConfig::tiny()
+    };
+    StPiConfig {
+        geometry: Dinov2Config {
+            width: 384,
+            depth: 4,
+            mlp_width: 1536,
+            heads: 6,
+            image_size: 112,
+            ..Dinov2Config::tiny()
+        },
+        time_encoder: TimeEncoderConfig {
+            fourier_features: 128,
+            width: 128,
+            sigma: 1.0,
+        },
+        action_dim: 32,
+        shape: SampleShape {
+            frames: 4,
+            views: 2,
+            prompts: 3,
+            semantic: 4,
+            horizon: 16,
+            instruction_tokens: 48,
+            caption_tokens: 16,
+            history_pool: 2,
+        },
+        vision,
+        llm,
+        expert,
+        ..StPiConfig::tiny()
+    }
+}
+
+/// `tiny` (the smoke config) or `mid` ([`mid_size`]).
+pub fn step_preset(name: &str) -> Option<StPiConfig> {
+    match name {
+        "tiny" => Some(StPiConfig::tiny()),
+        "mid" => Some(mid_size()),
+        _ => None,
+    }
+}
+
+/// A synthetic model batch for `config`: [`synthetic_inputs`] plus targets of the right shapes
+/// with every mask set, so that every loss term runs.
+pub fn synthetic_batch(config: &StPiConfig, batch: usize, device: &Device) -> ModelBatch {
+    let (observations, text) = synthetic_inputs(config, batch, device);
+    let s = &config.shape;
+    let (k, c, h, a) = (s.prompts, s.caption_tokens, s.horizon, config.action_dim);
+    let normal = Distribution::Normal(0.0, 1.0);
+    let all = |n: usize| vec![true; n];
+    let targets = Targets {
+        captions: text.caption_ids.clone(),
+        caption_mask: Tensor::<3, Bool>::from_data(
+            TensorData::new(all(batch * k * c), [batch, k, c]),
+            device,
+        ),
+        spatial: Tensor::random([batch, k, 6], normal, device),
+        spatial_mask: Tensor::from_data(TensorData::new(all(batch * k * 6), [batch, k, 6]), device),
+        temporal: Tensor::random([batch, k], Distribution::Uniform(0.0, 5.0), device),
+        temporal_mask: Tensor::from_data(TensorData::new(all(batch * k), [batch, k]), device),
+        actions: Tensor::random([batch, h, a], normal, device),
+        step_mask: Tensor::from_data(TensorData::new(all(batch * h), [batch, h]), device),
+        dim_mask: Tensor::from_data(TensorData::new(all(a), [a]), device),
+    };
+    ModelBatch {
+        observations,
+        text,
+        targets,
+        samples: batch,
+        truncated_tokens: 0,
+    }
+}
+
+/// Median milliseconds of one training step and of its parts.
+#[derive(Debug, Serialize)]
+pub struct StepTiming {
+    pub params: usize,
+    pub batch: usize,
+    /// VLM sequence length (f_4D, instruction, prompt blocks, captions) per sample.
+    pub vlm_tokens: usize,
+    pub step_ms_median: f64,
+    pub step_ms_min: f64,
+    /// Objective (VLM forward, readouts, both generators, losses).
+    pub forward_ms: f64,
+    pub backward_ms: f64,
+    /// Global gradient norm, clip factor and AdamW update.
+    pub optimizer_ms: f64,
+    pub samples_per_s: f64,
+    /// VLM sequence tokens per second.
+    pub tokens_per_s: f64,
+    /// Resident memory before the model was built, and the process's peak after the steps.
+    pub base_rss_mb: Option<f64>,
+    pub peak_rss_mb: Option<f64>,
+}
+
+/// Full training steps of `config` on a synthetic batch, the sequence of `train.rs`: objective
+/// with every loss weighted (SPEC §4 defaults), backward, global-norm clip at 1, AdamW with
+/// weight decay. `warmup` untimed steps, then `iters` (≥ 1) timed ones.
+pub fn training_step(
+    config: &StPiConfig,
+    batch: usize,
+    device: &Device,
+    warmup: usize,
+    iters: usize,
+) -> StepTiming {
+    let base_rss_mb = rss_mb();
+    let device = device.clone().autodiff();
+    let mut model = config.init(&device);
+    let params = model.num_params();
+    let data = synthetic_batch(config, batch, &device);
+    let weights = LossWeights::default();
+    let mut optim = AdamW::new(&OptimConfig {
+        lr: 1e-4,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        weight_decay: 1e-2,
+        clip_norm: Some(1.0),
+        accumulation: 1,
+        group_lr: BTreeMap::new(),
+    });
+    let lr = |_: &str| 1e-4;
+    let ms = |start: Instant| start.elapsed().as_secs_f64() * 1e3;
+    let (mut total, mut forward, mut backward, mut update) = (vec![], vec![], vec![], vec![]);
+    for step in 0..warmup + iters {
+        device.sync().expect("device sync");
+        let start = Instant::now();
+        let draw = Draw {
+            seed: 0,
+            step: step as u64,
+            micro: 0,
+        };
+        let loss = objective(&model, &data, &weights, draw)
+            .expect("synthetic batch shapes match the config")
+            .total;
+        device.sync().expect("device sync");
+        let t_forward = ms(start);
+        let t = Instant::now();
+        let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+        device.sync().expect("device sync");
+        let t_backward = ms(t);
+        let t = Instant::now();
+        let clip = clip_factor(global_grad_norm(&model, &grads), Some(1.0));
+        model = optim.step(model, &mut grads, clip, &lr);
+        device.sync().expect("device sync");
+        let t_update = ms(t);
+        if step >= warmup {
+            total.push(ms(start));
+            forward.push(t_forward);
+            backward.push(t_backward);
+            update.push(t_update);
+        }
+    }
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let step_ms_min = total.iter().copied().fold(f64::INFINITY, f64::min);
+    let step_ms_median = median(total);
+    let vlm_tokens = config.layout().len();
+    StepTiming {
+        params,
+        batch,
+        vlm_tokens,
+        step_ms_median,
+        step_ms_min,
+        forward_ms: median(forward),
+        backward_ms: median(backward),
+        optimizer_ms: median(update),
+        samples_per_s: batch as f64 / (step_ms_median / 1e3),
+        tokens_per_s: (batch * vlm_tokens) as f64 / (step_ms_median / 1e3),
+        base_rss_mb,
+        peak_rss_mb: peak_rss_mb(),
+    }
 }
 
 /// Inputs of the right shapes for `config`: uniform pixels, timestamps 0.5 s apart, every slot

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use stpi_model::stpi::StPiConfig;
-use stpi_train::bench::{GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops};
+use stpi_train::bench::{
+    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, step_preset, training_step,
+};
 use stpi_train::device::DeviceChoice;
 use stpi_train::trained::Trained;
 
@@ -13,6 +15,12 @@ use stpi_train::trained::Trained;
 ///
 /// Compare against PyTorch with `scripts/bench_reference.py` using the same flags and thread
 /// count (RAYON_NUM_THREADS here, --threads there); docs/performance.md has the procedure.
+///
+/// A full training step (VLM prefix, both generators, every loss, backward, clip, AdamW) on a
+/// synthetic batch, at the smoke config or the mid-size one (compare the latter with
+/// `scripts/bench_reference.py --stpi mid`):
+///
+///   stpi-bench step --preset mid --batch 2
 ///
 /// Latency of one re-plan of the rolling-horizon scheme (plan, greedy captions, T Euler
 /// steps), on a trained checkpoint or a randomly initialised preset:
@@ -53,6 +61,20 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         warmup: usize,
         /// Timed steps; the median is reported.
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+    },
+    /// A full ST-π training step on a synthetic batch: forward, losses, backward, clip, AdamW.
+    Step {
+        /// tiny (the smoke config) or mid (91.8 M parameters, see bench.rs).
+        #[arg(long, default_value = "tiny")]
+        preset: String,
+        #[arg(long, default_value_t = 2)]
+        batch: usize,
+        /// Untimed steps before measuring.
+        #[arg(long, default_value_t = 2)]
+        warmup: usize,
+        /// Timed steps; medians are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
     },
@@ -128,6 +150,31 @@ fn main() {
                 "step_ms_min": timing.step_ms_min,
                 "tokens_per_s": timing.tokens_per_s,
                 "peak_rss_mb": timing.peak_rss_mb,
+                "matmul_gflops": matmul_gflops(&device, 10),
+            });
+            println!("{report}");
+        }
+        Command::Step {
+            preset,
+            batch,
+            warmup,
+            iters,
+        } => {
+            let Some(config) = step_preset(&preset) else {
+                eprintln!("error: --preset {preset}: expected tiny or mid");
+                std::process::exit(2);
+            };
+            if iters == 0 || batch == 0 {
+                eprintln!("error: --iters and --batch must be at least 1");
+                std::process::exit(2);
+            }
+            let timing = training_step(&config, batch, &device, warmup, iters);
+            let report = serde_json::json!({
+                "impl": "stpi-burn",
+                "device": format!("{:?}", cli.device),
+                "threads": std::env::var("RAYON_NUM_THREADS").ok(),
+                "preset": preset,
+                "timing": timing,
                 "matmul_gflops": matmul_gflops(&device, 10),
             });
             println!("{report}");
