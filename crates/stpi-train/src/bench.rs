@@ -14,7 +14,7 @@ use serde::Serialize;
 use stpi_losses::LossWeights;
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
-use stpi_model::flow::sample_actions;
+use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{Observations, SampleShape, StPi, StPiConfig, TextInputs};
@@ -407,6 +407,9 @@ pub struct InferTiming {
     /// T Euler steps of the dual generator on the cached prefix.
     pub sample_ms: f64,
     pub euler_step_ms: f64,
+    /// The same T steps without the prefix cache: each step runs the whole VLM forward again
+    /// before the expert, as a model without a KV cache would.
+    pub sample_uncached_ms: f64,
     /// What a re-plan costs: greedy captions (whose first pass is the plan) + sampling.
     pub replan_ms: f64,
     pub peak_rss_mb: Option<f64>,
@@ -424,6 +427,10 @@ pub fn infer_latency(
 ) -> InferTiming {
     let (obs, text) = synthetic_inputs(&model.config, batch, device);
     let (mut plan_ms, mut greedy_ms, mut sample_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut uncached_ms = Vec::new();
+    let c = &model.config;
+    let noise = seeded_noise([batch, c.shape.horizon, c.action_dim], 0, device);
+    let tau = vec![0.5f32; batch];
     let mut passes = 0;
     let ms = |start: Instant| start.elapsed().as_secs_f64() * 1e3;
     for i in 0..warmup + iters {
@@ -446,10 +453,18 @@ pub fn infer_latency(
         let actions = sample_actions(model, &plan, steps, i as u64);
         let _ = actions.into_data();
         let t_sample = ms(start);
+
+        let start = Instant::now();
+        for _ in 0..steps {
+            let fresh = model.plan(&obs, text.clone());
+            let _ = model.velocity(&fresh, noise.clone(), &tau).into_data();
+        }
+        let t_uncached = ms(start);
         if i >= warmup {
             plan_ms.push(t_plan);
             greedy_ms.push(t_greedy);
             sample_ms.push(t_sample);
+            uncached_ms.push(t_uncached);
         }
     }
     let median = |mut v: Vec<f64>| {
@@ -466,6 +481,7 @@ pub fn infer_latency(
         greedy_passes: passes,
         sample_ms,
         euler_step_ms: sample_ms / steps.max(1) as f64,
+        sample_uncached_ms: median(uncached_ms),
         replan_ms: greedy_captions_ms + sample_ms,
         peak_rss_mb: peak_rss_mb(),
     }
