@@ -2,13 +2,15 @@
 //! non-finite values, sidecar ranges and overlaps, decodable media — and collects every
 //! problem instead of stopping at the first.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use indicatif::ProgressBar;
 
 use crate::config::SourceConfig;
+use crate::depth::{decode_depth_png, frames_depth};
 use crate::error::{DataError, Location, Result};
-use crate::image_io::{decode_depth_u16, frames_rgb};
+use crate::image_io::frames_rgb;
 use crate::lerobot::LeRobotDataset;
 use crate::lerobot::info::Info;
 use crate::rlds::RldsDataset;
@@ -94,16 +96,47 @@ fn guess_lerobot_roles(info: &Info) -> crate::lerobot::LeRobotConfig {
             })
             .map_or(default.to_string(), |(k, _)| k.clone())
     };
+    let visual = |depth: bool| {
+        info.features
+            .iter()
+            .filter(move |(_, f)| f.is_visual() && f.is_depth_map() == depth)
+            .map(|(k, _)| k.clone())
+    };
+    let views: Vec<String> = visual(false).collect();
     crate::lerobot::LeRobotConfig {
         ee_pose: find(&defaults.ee_pose, 6, &["ee_pose", "cartesian", "eef"]),
         gripper: find(&defaults.gripper, 1, &["gripper"]),
-        views: info
-            .features
-            .iter()
-            .filter(|(_, f)| f.is_visual())
-            .map(|(k, _)| k.clone())
-            .collect(),
+        depth: pair_depth(&views, visual(true).collect()),
+        views,
     }
+}
+
+/// Pairs each depth feature with the view it was recorded with: the view its key names once
+/// "depth" is taken out (`….front_depth` → `….front`), else the first view still unpaired.
+fn pair_depth(views: &[String], depth: Vec<String>) -> BTreeMap<String, String> {
+    let mut pairs = BTreeMap::new();
+    let mut rest = Vec::new();
+    for d in depth {
+        let stem = d
+            .replace("_depth", "")
+            .replace(".depth", "")
+            .replace("depth", "");
+        match views
+            .iter()
+            .find(|v| **v == stem && !pairs.contains_key(*v))
+        {
+            Some(v) => {
+                pairs.insert(v.clone(), d);
+            }
+            None => rest.push(d),
+        }
+    }
+    for d in rest {
+        if let Some(v) = views.iter().find(|v| !pairs.contains_key(*v)) {
+            pairs.insert(v.clone(), d);
+        }
+    }
+    pairs
 }
 
 /// Checks one source. Opening problems end the check early (there is nothing to iterate);
@@ -250,6 +283,12 @@ fn check_episodes(
                 }
                 Err(e) => report.problems.push(e),
             }
+            if let Some(depth) = &view.depth {
+                let at = at.field(format!("{} depth", view.name));
+                if let Err(e) = frames_depth(depth, &at, &all) {
+                    report.problems.push(e);
+                }
+            }
         }
     }
 }
@@ -279,7 +318,7 @@ fn check_scannet(ds: &ScanNetDataset, progress: &ProgressBar, report: &mut Repor
         }
         for frame in &scene.frames {
             let decoded = crate::error::read_file(&frame.depth).and_then(|b| {
-                decode_depth_u16(
+                decode_depth_png(
                     &Location::at(&frame.depth),
                     &b,
                     crate::scannet::SENS_DEPTH_SHIFT,

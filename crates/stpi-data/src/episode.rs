@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use crate::depth::DepthEncoding;
 use crate::error::{DataError, EpisodeKey, Location};
 use crate::geometry::{Mat3, Vec3};
 
@@ -40,15 +41,13 @@ impl FrameSource {
     }
 }
 
-/// Depth images taken with a view's colour frames, one per frame, and the unit they store.
+/// Depth taken with a view's colour frames, one per frame, and how its values map to metres.
 /// Resolution and intrinsics may differ from the colour frames (ScanNet: 640×480 depth beside
 /// 1296×968 colour), so they are handed out as they are, not resampled.
 #[derive(Debug, Clone)]
 pub struct DepthSource {
     pub frames: FrameSource,
-    /// Stored units per metre: 1000 for the 16-bit millimetre PNGs of ScanNet's SensReader
-    /// export.
-    pub units_per_metre: f32,
+    pub encoding: DepthEncoding,
 }
 
 #[derive(Debug, Clone)]
@@ -226,7 +225,7 @@ pub(crate) mod tests {
         ep.views[0].frames = FrameSource::Encoded(vec![Vec::new(); 9]);
         ep.views[0].depth = Some(DepthSource {
             frames: FrameSource::Encoded(vec![Vec::new(); 11]),
-            units_per_metre: 1000.0,
+            encoding: DepthEncoding::Units { per_metre: 1000.0 },
         });
         let msgs: Vec<String> = ep.validate().iter().map(|e| e.to_string()).collect();
         assert_eq!(msgs.len(), 5, "{msgs:#?}");

@@ -2,9 +2,9 @@
 
 use std::path::Path;
 
-use crate::episode::{DepthSource, FrameSource};
+use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result, read_file};
-use crate::video::VideoFile;
+use crate::video::{Gray16Image, VideoFile};
 
 /// 8-bit RGB, row-major, `data.len() == width * height * 3`.
 #[derive(Debug, Clone, PartialEq)]
@@ -12,14 +12,6 @@ pub struct RgbImage {
     pub width: u32,
     pub height: u32,
     pub data: Vec<u8>,
-}
-
-/// Depth in metres, row-major; 0 where the sensor had no reading.
-#[derive(Debug, Clone, PartialEq)]
-pub struct DepthMap {
-    pub width: u32,
-    pub height: u32,
-    pub metres: Vec<f32>,
 }
 
 /// Decoded pixels before conversion: 8-bit interleaved with 1–4 channels, or 16-bit luma.
@@ -121,16 +113,15 @@ pub fn decode_rgb(at: &Location, bytes: &[u8]) -> Result<RgbImage> {
     })
 }
 
-/// A single-channel 16-bit PNG of depth in units of `1 / scale` metres (ScanNet and RealSense
-/// write millimetres: scale 1000). An 8-bit image here is almost certainly a colour frame given
-/// by mistake, so it is an error rather than a silently wrong depth.
-pub fn decode_depth_u16(at: &Location, bytes: &[u8], scale: f32) -> Result<DepthMap> {
+/// A single-channel 16-bit PNG (depth). An 8-bit image here is almost certainly a colour frame
+/// given by mistake, so it is an error rather than a silently wrong depth.
+pub fn decode_gray16(at: &Location, bytes: &[u8]) -> Result<Gray16Image> {
     let d = decode(at, bytes)?;
     match d.pixels {
-        Pixels::Luma16(v) => Ok(DepthMap {
+        Pixels::Luma16(data) => Ok(Gray16Image {
             width: d.width,
             height: d.height,
-            metres: v.iter().map(|&x| f32::from(x) / scale).collect(),
+            data,
         }),
         Pixels::U8 { channels, .. } => Err(DataError::invalid(
             at.clone(),
@@ -177,77 +168,33 @@ pub fn frames_rgb(source: &FrameSource, at: &Location, indices: &[usize]) -> Res
     }
 }
 
-/// Decodes depth frames `indices` of a view into metres, in the order asked.
-pub fn frames_depth(
-    source: &DepthSource,
-    at: &Location,
-    indices: &[usize],
-) -> Result<Vec<DepthMap>> {
-    let frames = &source.frames;
-    let missing = |i: usize| {
-        DataError::invalid(
-            at.clone().frame(i),
-            format!("a depth frame below {}", frames.len()),
-            i.to_string(),
-        )
-    };
-    let scale = source.units_per_metre;
-    match frames {
-        FrameSource::Encoded(bytes) => indices
-            .iter()
-            .map(|&i| {
-                let at = at.clone().frame(i);
-                decode_depth_u16(&at, bytes.get(i).ok_or_else(|| missing(i))?, scale)
-            })
-            .collect(),
-        FrameSource::Files(files) => indices
-            .iter()
-            .map(|&i| {
-                let path: &Path = files.get(i).ok_or_else(|| missing(i))?;
-                decode_depth_u16(&Location::at(path), &read_file(path)?, scale)
-            })
-            .collect(),
-        // LeRobot stores depth video as 12-bit HEVC, which the AV1-only decoder cannot read.
-        FrameSource::Video { path, .. } => Err(DataError::Unsupported {
-            at: Box::new(Location::at(path)),
-            what: "depth video".into(),
-            hint: " (only 16-bit PNG depth frames are read)".into(),
-        }),
-    }
+/// A PNG of `data` (big-endian samples for 16 bits), for tests here and in `depth`.
+#[cfg(test)]
+pub(crate) fn encode_png(
+    w: u32,
+    h: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, w, h);
+    encoder.set_color(color);
+    encoder.set_depth(depth);
+    let mut writer = encoder.write_header().expect("header");
+    writer.write_image_data(data).expect("encode");
+    writer.finish().expect("finish");
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn png(w: u32, h: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
-        let mut out = Vec::new();
-        let mut encoder = png::Encoder::new(&mut out, w, h);
-        encoder.set_color(color);
-        encoder.set_depth(depth);
-        let mut writer = encoder.write_header().expect("header");
-        writer.write_image_data(data).expect("encode");
-        writer.finish().expect("finish");
-        out
-    }
-
-    #[test]
-    fn depth_png_is_read_in_metres() {
-        let bytes = png(
-            2,
-            1,
-            png::ColorType::Grayscale,
-            png::BitDepth::Sixteen,
-            &[0, 0, 255, 255],
-        );
-        let d = decode_depth_u16(&Location::at("d.png"), &bytes, 1000.0).unwrap();
-        assert_eq!(d.metres, [0.0, 65.535]);
-    }
-
     #[test]
     fn colour_png_is_not_depth_and_garbage_is_not_an_image() {
-        let rgb = png(1, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[1, 2, 3]);
-        let e = decode_depth_u16(&Location::at("c.png"), &rgb, 1000.0).unwrap_err();
+        let rgb = encode_png(1, 1, png::ColorType::Rgb, png::BitDepth::Eight, &[1, 2, 3]);
+        let e = decode_gray16(&Location::at("c.png"), &rgb).unwrap_err();
         assert!(
             e.to_string()
                 .contains("expected a 16-bit single-channel depth PNG"),
@@ -257,7 +204,7 @@ mod tests {
             decode_rgb(&Location::at("c.png"), &rgb).unwrap().data,
             [1, 2, 3]
         );
-        let grey = png(
+        let grey = encode_png(
             2,
             1,
             png::ColorType::Grayscale,

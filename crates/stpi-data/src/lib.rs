@@ -6,7 +6,7 @@
 //! [`loader::Batch`]:
 //! - formats: [`lerobot`] (v2.1/v3.0 parquet + [`video`]), [`rlds`] over [`tfrecord`] and
 //!   [`tf_example`], [`scannet`] with [`ply`], the sub-task [`sidecar`], still images in
-//!   [`image_io`];
+//!   [`image_io`], depth maps in metres in [`depth`];
 //! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
@@ -22,6 +22,7 @@ pub mod actions;
 mod canvas;
 pub mod check;
 pub mod config;
+pub mod depth;
 pub mod episode;
 pub mod error;
 pub mod geometry;

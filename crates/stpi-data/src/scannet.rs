@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::actions::ActionChunk;
+use crate::depth::DepthEncoding;
 use crate::episode::{DepthSource, Episode, FrameSource, View};
 use crate::error::{DataError, EpisodeKey, Location, Result, parse_json, read_file, read_text};
 use crate::geometry::{IDENTITY4, Mat4, Vec3, mat4_mul, rigid_inverse, transform_point};
@@ -522,7 +523,9 @@ impl ScanNetScene {
                     frames: FrameSource::Files(
                         self.frames.iter().map(|f| f.depth.clone()).collect(),
                     ),
-                    units_per_metre: SENS_DEPTH_SHIFT,
+                    encoding: DepthEncoding::Units {
+                        per_metre: SENS_DEPTH_SHIFT,
+                    },
                 }),
             }],
         }

@@ -54,21 +54,6 @@ fn check_lists_every_problem_of_a_broken_dataset() {
 }
 
 #[test]
-fn unknown_codec_says_how_to_fix_it() {
-    let p = problems(&datasets().join("bad/lerobot_h264"));
-    assert_eq!(p.len(), 2, "{p:#?}");
-    contains(
-        &p,
-        &[
-            "episode_000000.mp4, field `codec`",
-            "\"avc1",
-            "not supported",
-            "libsvtav1",
-        ],
-    );
-}
-
-#[test]
 fn bad_crc_is_found_by_check() {
     let p = problems(&datasets().join("bad/droid_rlds_bad_crc"));
     contains(

@@ -24,6 +24,7 @@ fn star_config() -> LeRobotConfig {
             "observation.images.wrist".into(),
             "observation.images.top".into(),
         ],
+        depth: Default::default(),
     }
 }
 

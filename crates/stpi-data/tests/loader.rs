@@ -30,6 +30,7 @@ fn star() -> Arc<dyn SampleSource> {
         ee_pose: "observation.ee_pose".into(),
         gripper: "observation.gripper_position".into(),
         views: vec!["observation.images.top".into()],
+        depth: Default::default(),
     };
     let ds = LeRobotDataset::open(&datasets().join("lerobot_v30_star"), config).unwrap();
     Arc::new(EpisodeSource::open(EpisodeReader::LeRobot(ds), None).unwrap())

@@ -3,8 +3,8 @@
 
 use std::path::PathBuf;
 
+use stpi_data::depth::{DepthEncoding, frames_depth};
 use stpi_data::episode::DepthSource;
-use stpi_data::image_io::frames_depth;
 use stpi_data::sample::SampleConfig;
 use stpi_data::scannet::{ScanNetConfig, ScanNetDataset};
 use stpi_data::{EpisodeKey, Location};
@@ -137,7 +137,7 @@ fn a_colour_image_as_depth_is_named() {
     // The colour frames given as depth: 8-bit JPEGs, so the error names the file.
     let wrong = DepthSource {
         frames: episode.views[0].frames.clone(),
-        units_per_metre: 1000.0,
+        encoding: DepthEncoding::Units { per_metre: 1000.0 },
     };
     let err = frames_depth(&wrong, &Location::at(&scene.scan_dir), &[0])
         .unwrap_err()

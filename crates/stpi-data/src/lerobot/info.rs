@@ -40,6 +40,18 @@ impl Feature {
     pub fn is_visual(&self) -> bool {
         self.dtype == "image" || self.dtype == "video"
     }
+
+    /// LeRobot's depth marker: `info.is_depth_map`, or the older `info.video.is_depth_map`.
+    pub fn is_depth_map(&self) -> bool {
+        let flag = |key: &str| {
+            self.info
+                .as_ref()
+                .and_then(|i| i.get(key))
+                .and_then(serde_json::Value::as_bool)
+                .unwrap_or(false)
+        };
+        flag("is_depth_map") || flag("video.is_depth_map")
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]

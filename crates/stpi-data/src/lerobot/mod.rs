@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 use parquet::record::Field;
 use serde::Deserialize;
 
-use crate::episode::{Episode, FrameSource, Pose, View};
+use crate::depth::{DepthEncoding, DepthQuantisation};
+use crate::episode::{DepthSource, Episode, FrameSource, Pose, View};
 use crate::error::{DataError, EpisodeKey, Location, Result, parse_json, read_text};
 use crate::geometry::rotation_from_extrinsic_xyz;
 use info::{Info, TemplateValue, Version, fill_template};
@@ -29,6 +30,11 @@ pub struct LeRobotConfig {
     pub gripper: String,
     /// `image` or `video` features, in the order the sample's views use them.
     pub views: Vec<String>,
+    /// Depth recorded with a view: view feature → depth feature. A depth `image` feature holds
+    /// 16-bit PNGs in `info.depth_unit` (default millimetres); a depth `video` feature is
+    /// LeRobot's quantised 12-bit depth (`info.is_depth_map`, `video.depth_min`, …), decoded
+    /// through ffmpeg.
+    pub depth: BTreeMap<String, String>,
 }
 
 impl Default for LeRobotConfig {
@@ -40,7 +46,18 @@ impl Default for LeRobotConfig {
                 "observation.images.exterior_1_left".into(),
                 "observation.images.wrist_left".into(),
             ],
+            depth: BTreeMap::new(),
         }
+    }
+}
+
+impl LeRobotConfig {
+    /// The views and their depth features.
+    pub fn visual_features(&self) -> impl Iterator<Item = &str> {
+        self.views
+            .iter()
+            .chain(self.depth.values())
+            .map(String::as_str)
     }
 }
 
@@ -269,10 +286,8 @@ impl LeRobotDataset {
         let path = self.data_path(meta)?;
         let images: Vec<&str> = self
             .config
-            .views
-            .iter()
-            .filter(|v| self.info.features[v.as_str()].dtype == "image")
-            .map(String::as_str)
+            .visual_features()
+            .filter(|v| self.info.features[*v].dtype == "image")
             .collect();
         let mut columns = vec![
             TIMESTAMP,
@@ -371,9 +386,8 @@ impl LeRobotDataset {
             )
         })?;
 
-        let mut views = Vec::new();
-        for name in &self.config.views {
-            let frames = match self.info.features[name.as_str()].dtype.as_str() {
+        let frames = |name: &str| -> Result<FrameSource> {
+            Ok(match self.info.features[name].dtype.as_str() {
                 "image" => {
                     let c = col(name)?;
                     let bytes = rows
@@ -398,11 +412,21 @@ impl LeRobotDataset {
                         times: timestamps.iter().map(|t| offset + t).collect(),
                     }
                 }
+            })
+        };
+        let mut views = Vec::new();
+        for name in &self.config.views {
+            let depth = match self.config.depth.get(name) {
+                Some(key) => Some(DepthSource {
+                    frames: frames(key)?,
+                    encoding: depth_encoding(&self.info, &self.info_path(), key)?,
+                }),
+                None => None,
             };
             views.push(View {
                 name: name.clone(),
-                frames,
-                depth: None,
+                frames: frames(name)?,
+                depth,
             });
         }
 
@@ -443,17 +467,65 @@ fn check_features(info: &Info, info_path: &Path, config: &LeRobotConfig) -> Resu
     };
     float(&config.ee_pose, 6)?;
     float(&config.gripper, 1)?;
-    for view in &config.views {
-        let f = info.feature(info_path, view)?;
+    for key in config.visual_features() {
+        let f = info.feature(info_path, key)?;
         if !f.is_visual() {
             return Err(DataError::invalid(
-                Location::at(info_path).field(format!("features.{view}")),
+                Location::at(info_path).field(format!("features.{key}")),
                 "an image or video feature",
                 f.dtype.clone(),
             ));
         }
     }
+    for (view, key) in &config.depth {
+        if !config.views.contains(view) {
+            return Err(DataError::invalid(
+                Location::at(info_path).field(format!("depth.{view}")),
+                "a view listed in `views`",
+                format!("{view:?} (views: {})", config.views.join(", ")),
+            ));
+        }
+        depth_encoding(info, info_path, key)?;
+    }
     Ok(())
+}
+
+/// How a depth feature's values map to metres, from its `info`.
+fn depth_encoding(info: &Info, info_path: &Path, key: &str) -> Result<DepthEncoding> {
+    let f = info.feature(info_path, key)?;
+    let at = Location::at(info_path).field(format!("features.{key}.info"));
+    let text = |name: &str| {
+        f.info
+            .as_ref()
+            .and_then(|i| i.get(name))
+            .and_then(|v| v.as_str())
+    };
+    if f.dtype == "video" {
+        if !f.is_depth_map() {
+            return Err(DataError::invalid(
+                at.field(format!("features.{key}.info.is_depth_map")),
+                "true (a depth video is LeRobot's quantised depth)",
+                "absent or false",
+            ));
+        }
+        // LeRobot's codes are 12-bit; an 8-bit stream would come back scaled by ffmpeg.
+        if let Some(pix_fmt) = text("video.pix_fmt").filter(|p| !p.contains("12")) {
+            return Err(DataError::invalid(
+                at.field(format!("features.{key}.info.video.pix_fmt")),
+                "a 12-bit pixel format (gray12le)",
+                pix_fmt.to_string(),
+            ));
+        }
+        return DepthQuantisation::from_info(f.info.as_ref(), &at).map(DepthEncoding::Quantised);
+    }
+    match text("depth_unit").unwrap_or("mm") {
+        "mm" => Ok(DepthEncoding::Units { per_metre: 1000.0 }),
+        other => Err(DataError::invalid(
+            at.field(format!("features.{key}.info.depth_unit")),
+            "\"mm\" for a 16-bit depth image",
+            format!("{other:?}"),
+        )),
+    }
 }
 
 type Meta = (Vec<EpisodeMeta>, BTreeMap<i64, String>);
@@ -487,10 +559,9 @@ fn read_v30_meta(root: &Path, info: &Info, config: &LeRobotConfig) -> Result<Met
         ));
     }
     for file in files {
-        let videos: Vec<&String> = config
-            .views
-            .iter()
-            .filter(|v| info.features[v.as_str()].dtype == "video")
+        let videos: Vec<&str> = config
+            .visual_features()
+            .filter(|v| info.features[*v].dtype == "video")
             .collect();
         let mut columns: Vec<String> = [
             EPISODE_INDEX,

@@ -1,12 +1,7 @@
-//! Frames of LeRobot MP4 videos, AV1 only, in pure Rust: `re_mp4` finds each sample's bytes and
-//! time, `rav1d` (a Rust port of dav1d, used through its dav1d-style API) decodes them.
-//!
-//! To get the frame at time t, the nearest sample must lie within LeRobot's tolerance of t; it
-//! is decoded starting from the sync sample before it (LeRobot encodes with a keyframe every
-//! 2 frames, so seeking is cheap). Other codecs (H.264, HEVC) are reported as unsupported with
-//! the way out: re-encode to AV1.
+//! AV1 in process: `rav1d` (a Rust port of dav1d, used through its dav1d-style API) decodes
+//! the samples that [`VideoFile`] demuxed. A frame is decoded starting from the sync sample
+//! before it; LeRobot encodes with a keyframe every 2 frames, so seeking is cheap.
 
-use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 
 use rav1d::include::dav1d::data::Dav1dData;
@@ -15,157 +10,64 @@ use rav1d::include::dav1d::headers::DAV1D_PIXEL_LAYOUT_I420;
 use rav1d::include::dav1d::picture::Dav1dPicture;
 use rav1d::src::lib as dav1d;
 
-use crate::error::{DataError, Location, Result, read_file};
+use super::VideoFile;
+use crate::error::{DataError, Location, Result};
 use crate::image_io::RgbImage;
-
-/// LeRobot's `tolerance_s`: how far a frame's presentation time may be from the query.
-pub const TOLERANCE_S: f64 = 1e-4;
 
 const EAGAIN: i32 = -11;
 
-/// One MP4 file's video track, demuxed.
-pub struct VideoFile {
-    pub path: PathBuf,
-    bytes: Vec<u8>,
-    /// (byte range, presentation time in seconds, is sync) in decode order.
-    samples: Vec<(std::ops::Range<usize>, f64, bool)>,
-    pub width: u32,
-    pub height: u32,
+/// Decodes the frames at presentation positions `shown`, in the order asked.
+pub(super) fn decode(video: &VideoFile, shown: &[usize]) -> Result<Vec<RgbImage>> {
+    let at = video.at();
+    // One sample, one shown frame, in presentation order: what SVT-AV1 writes into MP4. A
+    // stream that reorders would need the decoder's frame delay, which is off.
+    if video.samples.windows(2).any(|w| w[1].time < w[0].time) {
+        return Err(DataError::Unsupported {
+            at: Box::new(at.field("codec")),
+            what: "an AV1 track whose samples are not in presentation order".into(),
+            hint: String::new(),
+        });
+    }
+    let mut order: Vec<usize> = shown.to_vec();
+    order.sort_unstable();
+    order.dedup();
+    let decoded = decode_samples(video, &order)?;
+    Ok(shown
+        .iter()
+        .map(|s| decoded[order.partition_point(|o| o < s)].clone())
+        .collect())
 }
 
-fn catch<T>(at: &Location, what: &'static str, f: impl FnOnce() -> Result<T>) -> Result<T> {
-    // The demuxer and decoder parse untrusted bytes; a bug in them must not take the loader
-    // down with a panic.
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|_| {
-        Err(DataError::malformed(
-            at.clone(),
-            what,
-            "the parser panicked on this input",
-        ))
-    })
-}
-
-impl VideoFile {
-    pub fn open(path: &Path) -> Result<Self> {
-        let at = Location::at(path);
-        let bytes = read_file(path)?;
-        let (samples, width, height) = catch(&at, "MP4", || {
-            let mp4 = re_mp4::Mp4::read_bytes(&bytes)
-                .map_err(|e| DataError::malformed(at.clone(), "MP4", e))?;
-            let track = mp4
-                .tracks()
-                .values()
-                .find(|t| t.kind == Some(re_mp4::TrackKind::Video))
-                .ok_or_else(|| DataError::invalid(at.clone(), "a video track", "none"))?;
-            let codec = track.codec_string(&mp4).unwrap_or_else(|| "unknown".into());
-            if !codec.starts_with("av01") {
-                return Err(DataError::Unsupported {
-                    at: Box::new(at.clone().field("codec")),
-                    what: format!("video codec {codec:?}"),
-                    hint: " (only AV1, LeRobot's default, is decoded; re-encode with \
-                           `ffmpeg -i in.mp4 -c:v libsvtav1 -pix_fmt yuv420p -g 2 -crf 30 out.mp4`)"
-                        .into(),
-                });
+/// Decodes the sorted, distinct sample indices `order`.
+fn decode_samples(video: &VideoFile, order: &[usize]) -> Result<Vec<RgbImage>> {
+    let at = video.at();
+    let mut decoder = Decoder::new(&at)?;
+    let mut out = Vec::with_capacity(order.len());
+    // `next`: the sample the decoder would take next, if it is mid-stream.
+    let mut next: Option<usize> = None;
+    for &target in order {
+        let sync = (0..=target)
+            .rev()
+            .find(|&i| video.samples[i].sync)
+            .unwrap_or(0);
+        let start = match next {
+            Some(n) if n <= target && sync <= n => n,
+            _ => {
+                decoder.flush();
+                sync
             }
-            let samples = track
-                .samples
-                .iter()
-                .map(|s| {
-                    let range = s.byte_range();
-                    if range.end > bytes.len() {
-                        return Err(DataError::malformed(
-                            at.clone(),
-                            "MP4",
-                            format!("sample {} lies past the end of the file", s.id),
-                        ));
-                    }
-                    let t = s.composition_timestamp as f64 / s.timescale.max(1) as f64;
-                    Ok((range, t, s.is_sync))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            Ok((samples, u32::from(track.width), u32::from(track.height)))
-        })?;
-        Ok(VideoFile {
-            path: path.to_path_buf(),
-            bytes,
-            samples,
-            width,
-            height,
-        })
-    }
-
-    /// The sample shown at time `t`, within [`TOLERANCE_S`].
-    fn sample_at(&self, t: f64) -> Option<usize> {
-        let i = self.samples.partition_point(|s| s.1 < t);
-        [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter(|&j| j < self.samples.len())
-            .min_by(|&a, &b| {
-                (self.samples[a].1 - t)
-                    .abs()
-                    .total_cmp(&(self.samples[b].1 - t).abs())
-            })
-            .filter(|&j| (self.samples[j].1 - t).abs() <= TOLERANCE_S)
-    }
-
-    /// Decodes the frames shown at `times` (seconds in this file), in the order asked.
-    pub fn decode_at(&self, times: &[f64]) -> Result<Vec<RgbImage>> {
-        let at = Location::at(&self.path);
-        let mut wanted = Vec::with_capacity(times.len());
-        for &t in times {
-            let s = self.sample_at(t).ok_or_else(|| {
-                DataError::invalid(
-                    at.clone().field(format!("frame at {t:.4} s")),
-                    format!("a frame within {TOLERANCE_S} s"),
-                    format!(
-                        "none ({} frames from {:.4} s to {:.4} s)",
-                        self.samples.len(),
-                        self.samples.first().map_or(0.0, |s| s.1),
-                        self.samples.last().map_or(0.0, |s| s.1)
-                    ),
-                )
-            })?;
-            wanted.push(s);
+        };
+        let mut picture = None;
+        for i in start..=target {
+            let frame_at = at.clone().frame(i);
+            picture = decoder.decode(&frame_at, &video.sample_bytes(i)?)?;
         }
-        let mut order: Vec<usize> = wanted.clone();
-        order.sort_unstable();
-        order.dedup();
-        let decoded = catch(&at, "AV1 stream", || self.decode_samples(&order))?;
-        Ok(wanted
-            .iter()
-            .map(|s| decoded[order.partition_point(|o| o < s)].clone())
-            .collect())
+        next = Some(target + 1);
+        out.push(picture.ok_or_else(|| {
+            DataError::malformed(at.clone().frame(target), "AV1 stream", "no picture decoded")
+        })?);
     }
-
-    /// Decodes the sorted, distinct sample indices `order`.
-    fn decode_samples(&self, order: &[usize]) -> Result<Vec<RgbImage>> {
-        let at = Location::at(&self.path);
-        let mut decoder = Decoder::new(&at)?;
-        let mut out = Vec::with_capacity(order.len());
-        // `next`: the sample the decoder would take next, if it is mid-stream.
-        let mut next: Option<usize> = None;
-        for &target in order {
-            let sync = (0..=target).rev().find(|&i| self.samples[i].2).unwrap_or(0);
-            let start = match next {
-                Some(n) if n <= target && sync <= n => n,
-                _ => {
-                    decoder.flush();
-                    sync
-                }
-            };
-            let mut picture = None;
-            for i in start..=target {
-                let frame_at = at.clone().frame(i);
-                picture = decoder.decode(&frame_at, &self.bytes[self.samples[i].0.clone()])?;
-            }
-            next = Some(target + 1);
-            out.push(picture.ok_or_else(|| {
-                DataError::malformed(at.clone().frame(target), "AV1 stream", "no picture decoded")
-            })?);
-        }
-        Ok(out)
-    }
+    Ok(out)
 }
 
 /// A rav1d context configured for one frame in, one frame out.

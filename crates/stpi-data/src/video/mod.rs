@@ -1,0 +1,229 @@
+//! Frames of LeRobot MP4 videos. `re_mp4` demuxes the track from the file's `moov` box alone
+//! (`mdat` is skipped, so a 500 MB v3.0 video file is not read to get one episode's frames);
+//! each sample's bytes are read from disk when decoded.
+//!
+//! AV1, LeRobot's default, is decoded in process by `rav1d` ([`av1`]). Other codecs (H.264 and
+//! HEVC colour, LeRobot's 12-bit HEVC depth) go through an `ffmpeg` executable ([`ffmpeg`]) when
+//! one is installed; without it they are an error that says how to get one or how to re-encode.
+//!
+//! To get the frame at time t, the nearest sample must lie within LeRobot's tolerance of t.
+
+mod av1;
+mod ffmpeg;
+
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use crate::error::{DataError, Location, Result};
+use crate::image_io::RgbImage;
+
+pub use ffmpeg::ffmpeg_program;
+
+/// LeRobot's `tolerance_s`: how far a frame's presentation time may be from the query.
+pub const TOLERANCE_S: f64 = 1e-4;
+
+/// One single-channel frame of 16-bit samples, row-major (12-bit depth codes for LeRobot's
+/// `gray12le` depth video).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gray16Image {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u16>,
+}
+
+struct Sample {
+    bytes: Range<u64>,
+    /// Presentation time in seconds, the first frame at 0.
+    time: f64,
+    sync: bool,
+}
+
+/// One MP4 file's video track, demuxed.
+pub struct VideoFile {
+    pub path: PathBuf,
+    file: File,
+    /// The track's codec string (`av01.0.00M.08`, `avc1.64000A`, `hvc1.4.10.L30.90`, …).
+    pub codec: String,
+    /// In decode order.
+    samples: Vec<Sample>,
+    /// Presentation times, sorted (decode and presentation order differ with B-frames).
+    shown: Vec<f64>,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Runs a parser over untrusted bytes: a bug in it must not take the loader down with a panic.
+fn catch<T>(at: &Location, what: &'static str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|_| {
+        Err(DataError::malformed(
+            at.clone(),
+            what,
+            "the parser panicked on this input",
+        ))
+    })
+}
+
+/// The index in the sorted `times` nearest to `t`, if it lies within [`TOLERANCE_S`].
+fn nearest(times: &[f64], t: f64) -> Option<usize> {
+    let i = times.partition_point(|&s| s < t);
+    [i.checked_sub(1), Some(i)]
+        .into_iter()
+        .flatten()
+        .filter(|&j| j < times.len())
+        .min_by(|&a, &b| (times[a] - t).abs().total_cmp(&(times[b] - t).abs()))
+        .filter(|&j| (times[j] - t).abs() <= TOLERANCE_S)
+}
+
+impl VideoFile {
+    pub fn open(path: &Path) -> Result<Self> {
+        let at = Location::at(path);
+        let file = File::open(path).map_err(|e| DataError::io(at.clone(), e))?;
+        let size = file
+            .metadata()
+            .map_err(|e| DataError::io(at.clone(), e))?
+            .len();
+        let (codec, samples, width, height) = catch(&at, "MP4", || {
+            let mp4 = re_mp4::Mp4::read(BufReader::new(&file), size)
+                .map_err(|e| DataError::malformed(at.clone(), "MP4", e))?;
+            let track = mp4
+                .tracks()
+                .values()
+                .find(|t| t.kind == Some(re_mp4::TrackKind::Video))
+                .ok_or_else(|| DataError::invalid(at.clone(), "a video track", "none"))?;
+            let codec = track.codec_string(&mp4).unwrap_or_else(|| "unknown".into());
+            let samples = track
+                .samples
+                .iter()
+                .map(|s| {
+                    let range = s.byte_range();
+                    let bytes = range.start as u64..range.end as u64;
+                    if bytes.end > size {
+                        return Err(DataError::malformed(
+                            at.clone(),
+                            "MP4",
+                            format!("sample {} lies past the end of the file", s.id),
+                        ));
+                    }
+                    let time = s.composition_timestamp as f64 / s.timescale.max(1) as f64;
+                    Ok(Sample {
+                        bytes,
+                        time,
+                        sync: s.is_sync,
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            Ok((
+                codec,
+                samples,
+                u32::from(track.width),
+                u32::from(track.height),
+            ))
+        })?;
+        let mut shown: Vec<f64> = samples.iter().map(|s| s.time).collect();
+        shown.sort_by(f64::total_cmp);
+        Ok(VideoFile {
+            path: path.to_path_buf(),
+            file,
+            codec,
+            samples,
+            shown,
+            width,
+            height,
+        })
+    }
+
+    pub fn is_av1(&self) -> bool {
+        self.codec.starts_with("av01")
+    }
+
+    fn at(&self) -> Location {
+        Location::at(&self.path)
+    }
+
+    /// Positions in presentation order of the frames shown at `times`.
+    fn shown_at(&self, times: &[f64]) -> Result<Vec<usize>> {
+        times
+            .iter()
+            .map(|&t| {
+                nearest(&self.shown, t).ok_or_else(|| {
+                    DataError::invalid(
+                        self.at().field(format!("frame at {t:.4} s")),
+                        format!("a frame within {TOLERANCE_S} s"),
+                        format!(
+                            "none ({} frames from {:.4} s to {:.4} s)",
+                            self.shown.len(),
+                            self.shown.first().copied().unwrap_or(0.0),
+                            self.shown.last().copied().unwrap_or(0.0)
+                        ),
+                    )
+                })
+            })
+            .collect()
+    }
+
+    /// The bytes of sample `i` (decode order), read from disk.
+    fn sample_bytes(&self, i: usize) -> Result<Vec<u8>> {
+        let range = &self.samples[i].bytes;
+        let mut buf = vec![0; (range.end - range.start) as usize];
+        let mut file = &self.file;
+        file.seek(SeekFrom::Start(range.start))
+            .and_then(|_| file.read_exact(&mut buf))
+            .map_err(|e| DataError::io(self.at().frame(i), e))?;
+        Ok(buf)
+    }
+
+    /// Decodes the colour frames shown at `times` (seconds in this file), in the order asked.
+    pub fn decode_at(&self, times: &[f64]) -> Result<Vec<RgbImage>> {
+        let shown = self.shown_at(times)?;
+        if self.is_av1() {
+            // AV1 streams as LeRobot writes them have no reordering: decode order is
+            // presentation order, which `av1` checks.
+            catch(&self.at(), "AV1 stream", || av1::decode(self, &shown))
+        } else {
+            let frames = ffmpeg::decode(self, &shown, ffmpeg::Output::Rgb24)?;
+            Ok(frames
+                .into_iter()
+                .map(|data| RgbImage {
+                    width: self.width,
+                    height: self.height,
+                    data,
+                })
+                .collect())
+        }
+    }
+
+    /// Decodes the single-channel 16-bit frames shown at `times` (LeRobot's `gray12le` depth
+    /// codes), in the order asked. Always through ffmpeg: the in-process AV1 decoder is 8-bit.
+    pub fn decode_gray16_at(&self, times: &[f64]) -> Result<Vec<Gray16Image>> {
+        let shown = self.shown_at(times)?;
+        let frames = ffmpeg::decode(self, &shown, ffmpeg::Output::Gray12)?;
+        Ok(frames
+            .into_iter()
+            .map(|bytes| Gray16Image {
+                width: self.width,
+                height: self.height,
+                data: bytes
+                    .chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect(),
+            })
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_frame_must_lie_within_the_tolerance() {
+        let times = [0.0, 0.1, 0.2];
+        assert_eq!(nearest(&times, 0.1 + 5e-5), Some(1));
+        assert_eq!(nearest(&times, 0.2), Some(2));
+        assert_eq!(nearest(&times, 0.15), None);
+        assert_eq!(nearest(&times, 0.3), None);
+        assert_eq!(nearest(&[], 0.0), None);
+    }
+}
