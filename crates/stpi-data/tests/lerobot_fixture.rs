@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use stpi_data::episode::Episode;
 use stpi_data::image_io::{RgbImage, frames_rgb};
 use stpi_data::lerobot::info::Version;
+use stpi_data::lerobot::table::{Table, as_i64};
 use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
 use stpi_data::sample::{SampleConfig, assemble};
 use stpi_data::sidecar::SubtaskSidecar;
@@ -74,6 +75,23 @@ fn v30_metadata_written_by_lerobot() {
             .map(|v| v as f32),
         Some(0.47)
     );
+}
+
+#[test]
+fn v30_episode_reads_only_its_row_groups() {
+    // lerobot writes one row group per episode: rows 0..8 and 8..14.
+    let file = datasets().join("lerobot_v30_star/data/chunk-000/file-000.parquet");
+    let columns = ["episode_index", "frame_index"];
+    for (rows, want) in [
+        (8..14, vec![1; 6]),
+        (0..8, vec![0; 8]),
+        (7..9, [vec![0; 8], vec![1; 6]].concat()),
+    ] {
+        let t = Table::read_rows(&file, Some(&columns), Some(rows.clone())).unwrap();
+        let episodes: Vec<i64> = t.rows.iter().map(|r| as_i64(&r[0]).unwrap()).collect();
+        assert_eq!(episodes, want, "rows {rows:?}");
+    }
+    assert_eq!(Table::read(&file, Some(&columns)).unwrap().rows.len(), 14);
 }
 
 #[test]

@@ -69,6 +69,8 @@ pub struct EpisodeMeta {
     pub length: usize,
     /// v3.0 only: (chunk, file) of the data parquet.
     data_file: Option<(u64, u64)>,
+    /// v3.0 only: the episode's rows in that file, from `dataset_from_index`/`_to_index`.
+    rows: Option<std::ops::Range<u64>>,
     /// v3.0 only: per video key, (chunk, file, start time of the episode in that file).
     videos: BTreeMap<String, (u64, u64, f64)>,
 }
@@ -298,7 +300,8 @@ impl LeRobotDataset {
             self.config.gripper.as_str(),
         ];
         columns.extend(&images);
-        let table = Table::read(&path, Some(&columns))?;
+        // Rows are still matched by episode_index below: the range only picks row groups.
+        let table = Table::read_rows(&path, Some(&columns), meta.rows.clone())?;
         let at = |frame: usize, field: &str| {
             Location::at(&path)
                 .episode(key.clone())
@@ -538,6 +541,7 @@ fn read_v21_meta(root: &Path) -> Result<Meta> {
             tasks: e.tasks,
             length: e.length,
             data_file: None,
+            rows: None,
             videos: BTreeMap::new(),
         })
         .collect();
@@ -577,6 +581,15 @@ fn read_v30_meta(root: &Path, info: &Info, config: &LeRobotConfig) -> Result<Met
                 columns.push(format!("videos/{key}/{part}"));
             }
         }
+        // Global row ranges, where the table has them (LeRobot's writer always does).
+        let ranges = ["dataset_from_index", "dataset_to_index"];
+        let has_ranges = {
+            let present = Table::column_names(&file)?;
+            ranges.iter().all(|r| present.iter().any(|p| p == r))
+        };
+        if has_ranges {
+            columns.extend(ranges.map(String::from));
+        }
         // Only the columns needed: the per-episode stats columns are most of the file.
         let names: Vec<&str> = columns.iter().map(String::as_str).collect();
         let table = Table::read(&file, Some(&names))?;
@@ -614,11 +627,33 @@ fn read_v30_meta(root: &Path, info: &Info, config: &LeRobotConfig) -> Result<Met
                     index_cell(&table, r, "data/chunk_index")?,
                     index_cell(&table, r, "data/file_index")?,
                 )),
+                rows: if has_ranges {
+                    Some(
+                        index_cell(&table, r, "dataset_from_index")?
+                            ..index_cell(&table, r, "dataset_to_index")?,
+                    )
+                } else {
+                    None
+                },
                 videos: v,
             });
         }
     }
     episodes.sort_by_key(|e| e.index);
+    // The ranges are global; a data file starts at the first row of its first episode.
+    let mut file_start: BTreeMap<(u64, u64), u64> = BTreeMap::new();
+    for e in &episodes {
+        if let (Some(f), Some(r)) = (e.data_file, &e.rows) {
+            let start = file_start.entry(f).or_insert(r.start);
+            *start = (*start).min(r.start);
+        }
+    }
+    for e in &mut episodes {
+        if let (Some(f), Some(r)) = (e.data_file, &e.rows) {
+            let start = file_start[&f];
+            e.rows = Some(r.start - start..r.end - start);
+        }
+    }
 
     // tasks.parquet is written from a pandas frame indexed by the task text, so the text is the
     // index column (`__index_level_0__`); its real name is in the `pandas` metadata.

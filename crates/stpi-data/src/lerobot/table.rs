@@ -31,6 +31,18 @@ fn parquet_error(path: &Path, e: impl std::fmt::Display) -> DataError {
 impl Table {
     /// Reads `columns` (all when `None`); a requested column the file lacks is an error.
     pub fn read(path: &Path, columns: Option<&[&str]>) -> Result<Self> {
+        Self::read_rows(path, columns, None)
+    }
+
+    /// As [`Table::read`], but with `rows` (a range of the file's rows) only the row groups
+    /// that overlap it are read: LeRobot v3.0 files hold hundreds of episodes, one row group
+    /// each as LeRobot writes them, and one episode should not cost the whole file. The rows
+    /// returned are those of the overlapping groups, a superset of `rows`.
+    pub fn read_rows(
+        path: &Path,
+        columns: Option<&[&str]>,
+        rows: Option<std::ops::Range<u64>>,
+    ) -> Result<Self> {
         let file = File::open(path).map_err(|e| DataError::io(Location::at(path), e))?;
         let reader = SerializedFileReader::new(file).map_err(|e| parquet_error(path, e))?;
         let file_meta = reader.metadata().file_metadata();
@@ -78,20 +90,48 @@ impl Table {
                 .collect(),
             None => fields.iter().map(|f| f.name().to_string()).collect(),
         };
-        let mut rows = Vec::new();
-        for row in reader
-            .get_row_iter(projection)
-            .map_err(|e| parquet_error(path, e))?
-        {
-            let row = row.map_err(|e| parquet_error(path, e))?;
-            rows.push(row.into_columns().into_iter().map(|(_, f)| f).collect());
+        let mut groups = Vec::new();
+        let mut start = 0u64;
+        for (i, group) in reader.metadata().row_groups().iter().enumerate() {
+            let end = start + u64::try_from(group.num_rows()).unwrap_or(0);
+            if rows.as_ref().is_none_or(|r| start < r.end && r.start < end) {
+                groups.push(i);
+            }
+            start = end;
+        }
+        let mut out = Vec::new();
+        for i in groups {
+            let group = reader
+                .get_row_group(i)
+                .map_err(|e| parquet_error(path, e))?;
+            for row in group
+                .get_row_iter(projection.clone())
+                .map_err(|e| parquet_error(path, e))?
+            {
+                let row = row.map_err(|e| parquet_error(path, e))?;
+                out.push(row.into_columns().into_iter().map(|(_, f)| f).collect());
+            }
         }
         Ok(Table {
             path: path.to_path_buf(),
             columns: names,
-            rows,
+            rows: out,
             metadata,
         })
+    }
+
+    /// The names of the file's top-level columns, from its footer alone.
+    pub fn column_names(path: &Path) -> Result<Vec<String>> {
+        let file = File::open(path).map_err(|e| DataError::io(Location::at(path), e))?;
+        let reader = SerializedFileReader::new(file).map_err(|e| parquet_error(path, e))?;
+        Ok(reader
+            .metadata()
+            .file_metadata()
+            .schema()
+            .get_fields()
+            .iter()
+            .map(|f| f.name().to_string())
+            .collect())
     }
 
     pub fn column(&self, name: &str) -> Result<usize> {
