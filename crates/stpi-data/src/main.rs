@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use stpi_data::check::{check, detect};
 use stpi_data::config::DataConfig;
 use stpi_data::loader::{LoaderConfig, Mixture};
-use stpi_data::normalize::{DimStats, NormStats, action_rows};
+use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::preview::{render, write_png};
 use stpi_data::sample::SampleConfig;
 use stpi_data::source::SampleSource;
@@ -309,10 +309,10 @@ const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper
 
 fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
     let config = DataConfig::read(path)?;
-    let mut rows = Vec::new();
+    let mut rows = Columns::default();
     for source in &config.resolved_sources(path) {
         if let Some(episodes) = source.open_episodes()? {
-            rows.extend(action_rows(&episodes, &progress("episodes"))?);
+            gather_actions(&episodes, &progress("episodes"), &mut rows)?;
         }
     }
     if rows.is_empty() {
@@ -322,7 +322,8 @@ fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
             "none",
         ));
     }
-    let stats = DimStats::compute(&rows);
+    let steps = rows.len();
+    let stats = DimStats::compute(rows);
     for d in stats.near_constant() {
         eprintln!(
             "warning: action dim {d} ({}) is near-constant (q01 {:.3e}, q99 {:.3e}, std {:.3e}): \
@@ -336,7 +337,7 @@ fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
     let text = serde_json::to_string_pretty(&file)
         .map_err(|e| DataError::malformed(Location::at(out), "JSON output", e))?;
     std::fs::write(out, text).map_err(|e| DataError::io(Location::at(out), e))?;
-    println!("wrote {} ({} action steps)", out.display(), rows.len());
+    println!("wrote {} ({steps} action steps)", out.display());
     Ok(())
 }
 

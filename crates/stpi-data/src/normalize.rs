@@ -34,38 +34,81 @@ pub struct NormStats {
     pub norm_stats: BTreeMap<String, DimStats>,
 }
 
-/// Quantile of sorted values with linear interpolation (numpy's default).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
+/// Vectors gathered column by column: 8 bytes per value and no allocation per vector, so the
+/// exact statistics of a full DROID (about 27 M action steps × 8 dims, 1.7 GB) fit in memory.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Columns {
+    columns: Vec<Vec<f64>>,
+}
+
+impl Columns {
+    /// Appends one vector; every vector has the first one's width.
+    pub fn push(&mut self, row: &[f64]) {
+        if self.columns.is_empty() {
+            self.columns = vec![Vec::new(); row.len()];
+        }
+        debug_assert_eq!(row.len(), self.columns.len(), "vectors of one width");
+        for (column, &v) in self.columns.iter_mut().zip(row) {
+            column.push(v);
+        }
+    }
+
+    /// Number of vectors.
+    pub fn len(&self) -> usize {
+        self.columns.first().map_or(0, Vec::len)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl<R: AsRef<[f64]>> FromIterator<R> for Columns {
+    fn from_iter<I: IntoIterator<Item = R>>(rows: I) -> Self {
+        let mut columns = Columns::default();
+        for row in rows {
+            columns.push(row.as_ref());
+        }
+        columns
+    }
+}
+
+/// Quantile with linear interpolation between ranks (numpy's default), by selection rather than
+/// a sort; reorders `values`.
+fn quantile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
         return 0.0;
     }
-    let pos = q * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+    let pos = q * (values.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let (_, &mut a, above) = values.select_nth_unstable_by(lo, f64::total_cmp);
+    if pos == lo as f64 {
+        return a;
+    }
+    let b = above.iter().copied().min_by(f64::total_cmp).unwrap_or(a);
+    a + (b - a) * (pos - lo as f64)
 }
 
 impl DimStats {
-    /// Exact statistics over `rows` (each of the same width). Exact quantiles need every value
-    /// in memory, 8 bytes per value: fine up to ~10⁸ values.
-    pub fn compute(rows: &[Vec<f64>]) -> Self {
-        let dims = rows.first().map_or(0, Vec::len);
-        let n = rows.len() as f64;
+    /// Exact statistics of the gathered vectors.
+    pub fn compute(mut data: Columns) -> Self {
+        let count = data.len();
+        let n = (count as f64).max(1.0);
+        let dims = data.columns.len();
         let mut s = DimStats {
             mean: vec![0.0; dims],
             std: vec![0.0; dims],
             q01: vec![0.0; dims],
             q99: vec![0.0; dims],
-            count: rows.len() as u64,
+            count: count as u64,
         };
-        for d in 0..dims {
-            let mut col: Vec<f64> = rows.iter().map(|r| r[d]).collect();
-            let mean = col.iter().sum::<f64>() / n.max(1.0);
-            let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n.max(1.0);
-            col.sort_by(f64::total_cmp);
+        for (d, col) in data.columns.iter_mut().enumerate() {
+            let mean = col.iter().sum::<f64>() / n;
+            let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
             s.mean[d] = mean;
             s.std[d] = var.sqrt();
-            s.q01[d] = quantile(&col, 0.01);
-            s.q99[d] = quantile(&col, 0.99);
+            s.q01[d] = quantile(col, 0.01);
+            s.q99[d] = quantile(col, 0.99);
         }
         s
     }
@@ -109,21 +152,24 @@ impl DimStats {
     }
 }
 
-/// The real action dims of every valid action step (each frame of a sub-task that has a next
-/// frame: the steps a chunk can contain) of an episode source.
-pub fn action_rows(source: &EpisodeSource, progress: &ProgressBar) -> Result<Vec<Vec<f64>>> {
+/// Adds the real action dims of every valid action step (each frame of a sub-task that has a
+/// next frame: the steps a chunk can contain) of an episode source to `into`.
+pub fn gather_actions(
+    source: &EpisodeSource,
+    progress: &ProgressBar,
+    into: &mut Columns,
+) -> Result<()> {
     progress.set_length(source.episode_count() as u64);
-    let mut rows = Vec::new();
     for pos in 0..source.episode_count() {
         let episode = source.episode(pos)?;
         for s in source.subtasks(pos) {
-            rows.extend(
-                (s.start_frame..s.end_frame).filter_map(|i| action_at(&episode, i).map(Vec::from)),
-            );
+            for action in (s.start_frame..s.end_frame).filter_map(|i| action_at(&episode, i)) {
+                into.push(&action);
+            }
         }
         progress.inc(1);
     }
-    Ok(rows)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -133,8 +179,8 @@ mod tests {
     #[test]
     fn statistics_and_normalisations_by_hand() {
         // Dim 0: 0..=100 (q01 = 1, q99 = 99, mean 50); dim 1 constant.
-        let rows: Vec<Vec<f64>> = (0..=100).map(|i| vec![f64::from(i), 3.0]).collect();
-        let s = DimStats::compute(&rows);
+        let rows: Columns = (0..=100).map(|i| [f64::from(i), 3.0]).collect();
+        let s = DimStats::compute(rows);
         assert_eq!((s.q01[0], s.q99[0], s.mean[0]), (1.0, 99.0, 50.0));
         assert!((s.std[0] - (850.0f64).sqrt()).abs() < 1e-9);
         assert_eq!(s.near_constant(), [1]);
@@ -150,11 +196,33 @@ mod tests {
     }
 
     #[test]
-    fn denormalisations_invert_the_normalisations() {
-        let rows: Vec<Vec<f64>> = (0..=100)
-            .map(|i| vec![0.01 * f64::from(i), -3.0 + f64::from(i % 7)])
+    fn selected_quantiles_equal_sorted_ones() {
+        // numpy.quantile([...], [0.01, 0.99]) of 0, 7, 14, … mod 101 (a shuffled 0..=100 scaled
+        // by 0.5) and of 10 values, where the ranks fall between values.
+        let shuffled: Columns = (0..=100).map(|i| [f64::from(i * 7 % 101) * 0.5]).collect();
+        let s = DimStats::compute(shuffled);
+        assert_eq!((s.q01[0], s.q99[0]), (0.5, 49.5));
+        let ten: Columns = [3.0, -1.0, 8.0, 2.0, 2.0, 9.5, 0.0, 4.0, 7.0, 1.0]
+            .map(|v| [v])
+            .into_iter()
             .collect();
-        let s = DimStats::compute(&rows);
+        let s = DimStats::compute(ten);
+        // Ranks 0.09 and 8.91 of the sorted -1, 0, 1, 2, 2, 3, 4, 7, 8, 9.5.
+        assert!((s.q01[0] - (-1.0 + 0.09)).abs() < 1e-12, "{}", s.q01[0]);
+        assert!(
+            (s.q99[0] - (8.0 + 0.91 * 1.5)).abs() < 1e-12,
+            "{}",
+            s.q99[0]
+        );
+        assert_eq!(DimStats::compute(Columns::default()).count, 0);
+    }
+
+    #[test]
+    fn denormalisations_invert_the_normalisations() {
+        let rows: Columns = (0..=100)
+            .map(|i| [0.01 * f64::from(i), -3.0 + f64::from(i % 7)])
+            .collect();
+        let s = DimStats::compute(rows);
         let original = [0.37f32, 1.5, 42.0];
         let mut x = original;
         s.quantile_normalize(&mut x);

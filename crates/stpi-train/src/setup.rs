@@ -10,7 +10,7 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
-use stpi_data::normalize::{DimStats, NormStats, action_rows};
+use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::sample::SampleConfig;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::import::{Checkpoint, Layout, import_into};
@@ -410,15 +410,15 @@ fn compute_norm_stats(config: &TrainConfig) -> Result<NormStats, TrainError> {
         })?;
         return parse_norm_stats(path, &text);
     }
-    let mut rows = Vec::new();
+    let mut rows = Columns::default();
     for source in &config.data.sources {
         if let Some(episodes) = source.open_episodes()? {
-            rows.extend(action_rows(&episodes, &ProgressBar::hidden())?);
+            gather_actions(&episodes, &ProgressBar::hidden(), &mut rows)?;
         }
     }
     let mut stats = BTreeMap::new();
     if !rows.is_empty() {
-        let s = DimStats::compute(&rows);
+        let s = DimStats::compute(rows);
         let flat = s.near_constant();
         if !flat.is_empty() {
             println!(
