@@ -12,7 +12,7 @@ use std::path::Path;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors, View};
 
 use crate::config::OptimConfig;
@@ -20,15 +20,17 @@ use crate::config::OptimConfig;
 /// The safetensors metadata key holding each parameter's step count.
 const STEPS_KEY: &str = "stpi_adamw_steps";
 
-/// Moments of one parameter, flattened.
+/// Moments of one parameter on its (non-CPU) device, flattened.
 struct Moments {
     step: u64,
     exp_avg: Tensor<1>,
     exp_avg_sq: Tensor<1>,
 }
 
-/// State read from a checkpoint, moved to the device on the parameter's first update.
-struct Stored {
+/// Moments of one parameter in host memory, flattened: the state of parameters on the CPU
+/// backend, updated in place by [`fused_update`], and elsewhere the state a checkpoint loaded,
+/// moved to the device on the parameter's first update.
+struct HostMoments {
     step: u64,
     exp_avg: Vec<f32>,
     exp_avg_sq: Vec<f32>,
@@ -40,7 +42,9 @@ pub struct AdamW {
     eps: f64,
     weight_decay: f64,
     state: HashMap<String, Moments>,
-    stored: HashMap<String, Stored>,
+    host: HashMap<String, HostMoments>,
+    /// Whether parameters on the CPU backend take the fused host path.
+    fused_on_cpu: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -60,13 +64,21 @@ impl AdamW {
             eps: config.eps,
             weight_decay: config.weight_decay,
             state: HashMap::new(),
-            stored: HashMap::new(),
+            host: HashMap::new(),
+            fused_on_cpu: true,
         }
+    }
+
+    /// Updates CPU parameters with tensor ops too, as on every other device: how tests check the
+    /// device path (the one CUDA and wgpu runs take) on a machine without a GPU.
+    pub fn with_tensor_ops_on_cpu(mut self) -> Self {
+        self.fused_on_cpu = false;
+        self
     }
 
     /// Parameters that have optimizer state.
     pub fn len(&self) -> usize {
-        self.state.len() + self.stored.len()
+        self.state.len() + self.host.len()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -75,12 +87,7 @@ impl AdamW {
 
     /// Paths with optimizer state, sorted.
     pub fn paths(&self) -> Vec<String> {
-        let mut paths: Vec<String> = self
-            .state
-            .keys()
-            .chain(self.stored.keys())
-            .cloned()
-            .collect();
+        let mut paths: Vec<String> = self.state.keys().chain(self.host.keys()).cloned().collect();
         paths.sort();
         paths
     }
@@ -121,7 +128,7 @@ impl AdamW {
             tensors.insert(format!("{name}.exp_avg"), Flat::new(host(&m.exp_avg)));
             tensors.insert(format!("{name}.exp_avg_sq"), Flat::new(host(&m.exp_avg_sq)));
         }
-        for (name, s) in &self.stored {
+        for (name, s) in &self.host {
             steps.insert(name.clone(), s.step);
             tensors.insert(format!("{name}.exp_avg"), Flat::new(s.exp_avg.clone()));
             tensors.insert(
@@ -176,14 +183,14 @@ impl AdamW {
                 .collect())
         };
         self.state.clear();
-        self.stored.clear();
+        self.host.clear();
         for (name, step) in steps {
-            let stored = Stored {
+            let stored = HostMoments {
                 step,
                 exp_avg: read(&format!("{name}.exp_avg"))?,
                 exp_avg_sq: read(&format!("{name}.exp_avg_sq"))?,
             };
-            self.stored.insert(name, stored);
+            self.host.insert(name, stored);
         }
         Ok(())
     }
@@ -253,13 +260,18 @@ impl ModuleMapper for Updater<'_> {
         let n = shape.num_elements();
         let o = &mut *self.optim;
         let grad = grad.reshape([n]);
+        let lr = (self.lr)(&path);
+        if o.fused_on_cpu && grad.device() == Device::flex() {
+            let value = host_update(o, path, tensor.inner(), grad, self.grad_scale, lr);
+            return Param::from_mapped_value(id, Tensor::from_inner(value).require_grad(), mapper);
+        }
         let grad = if self.grad_scale == 1.0 {
             grad
         } else {
             grad.mul_scalar(self.grad_scale)
         };
         let device = grad.device();
-        let moments = match (o.state.remove(&path), o.stored.remove(&path)) {
+        let moments = match (o.state.remove(&path), o.host.remove(&path)) {
             (Some(m), _) => m,
             (None, Some(s)) => Moments {
                 step: s.step,
@@ -276,7 +288,6 @@ impl ModuleMapper for Updater<'_> {
         let exp_avg = moments.exp_avg.mul_scalar(o.beta1) + grad.clone().mul_scalar(1.0 - o.beta1);
         let exp_avg_sq =
             moments.exp_avg_sq.mul_scalar(o.beta2) + grad.powi_scalar(2).mul_scalar(1.0 - o.beta2);
-        let lr = (self.lr)(&path);
         let bias1 = 1.0 - o.beta1.powi(step as i32);
         let bias2_sqrt = (1.0 - o.beta2.powi(step as i32)).sqrt();
         let denom = exp_avg_sq
@@ -302,6 +313,91 @@ impl ModuleMapper for Updater<'_> {
         let value = Tensor::from_inner(value.reshape(shape)).require_grad();
         Param::from_mapped_value(id, value, mapper)
     }
+}
+
+/// The CPU path of one parameter's update: the values, gradient and moments as host slices,
+/// updated in one fused pass (split over the rayon pool) instead of the device path's fifteen
+/// elementwise tensor passes, which Flex runs one by one on one core. Same operations in the
+/// same order and precision as the device path.
+fn host_update<const D: usize>(
+    o: &mut AdamW,
+    path: String,
+    value: Tensor<D>,
+    grad: Tensor<1>,
+    grad_scale: f64,
+    lr: f64,
+) -> Tensor<D> {
+    let shape = value.shape();
+    let device = value.device();
+    let host = |t: TensorData| t.convert::<f32>().try_into_vec::<f32>();
+    let (Ok(mut values), Ok(grad)) = (host(value.into_data()), host(grad.into_data())) else {
+        unreachable!("converted to f32 above");
+    };
+    let n = values.len();
+    let mut m = o.host.remove(&path).unwrap_or_else(|| HostMoments {
+        step: 0,
+        exp_avg: vec![0.0; n],
+        exp_avg_sq: vec![0.0; n],
+    });
+    m.step += 1;
+    let bias1 = 1.0 - o.beta1.powi(m.step as i32);
+    let bias2_sqrt = (1.0 - o.beta2.powi(m.step as i32)).sqrt();
+    let k = Coefficients {
+        grad_scale: grad_scale as f32,
+        beta1: o.beta1 as f32,
+        one_minus_beta1: (1.0 - o.beta1) as f32,
+        beta2: o.beta2 as f32,
+        one_minus_beta2: (1.0 - o.beta2) as f32,
+        bias2_sqrt: bias2_sqrt as f32,
+        eps: o.eps as f32,
+        decay: (o.weight_decay != 0.0).then_some((1.0 - lr * o.weight_decay) as f32),
+        step_size: (lr / bias1) as f32,
+    };
+    fused_update(&k, &mut values, &grad, &mut m.exp_avg, &mut m.exp_avg_sq);
+    o.host.insert(path, m);
+    Tensor::from_data(TensorData::new(values, shape), &device)
+}
+
+/// AdamW's per-element scalars in f32, as Burn applies a scalar to an f32 tensor.
+struct Coefficients {
+    grad_scale: f32,
+    beta1: f32,
+    one_minus_beta1: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    bias2_sqrt: f32,
+    eps: f32,
+    decay: Option<f32>,
+    step_size: f32,
+}
+
+/// Elements per rayon task: large enough that scheduling costs nothing, small enough that two
+/// threads share even a 1 M-element tensor.
+const CHUNK: usize = 1 << 16;
+
+fn fused_update(k: &Coefficients, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+    use rayon::prelude::*;
+    p.par_chunks_mut(CHUNK)
+        .zip(g.par_chunks(CHUNK))
+        .zip(m.par_chunks_mut(CHUNK))
+        .zip(v.par_chunks_mut(CHUNK))
+        .for_each(|(((p, g), m), v)| {
+            for i in 0..p.len() {
+                let g = if k.grad_scale == 1.0 {
+                    g[i]
+                } else {
+                    g[i] * k.grad_scale
+                };
+                m[i] = m[i] * k.beta1 + g * k.one_minus_beta1;
+                v[i] = v[i] * k.beta2 + g * g * k.one_minus_beta2;
+                let denom = v[i].sqrt() / k.bias2_sqrt + k.eps;
+                let decayed = match k.decay {
+                    Some(d) => p[i] * d,
+                    None => p[i],
+                };
+                p[i] = decayed - m[i] / denom * k.step_size;
+            }
+        });
 }
 
 /// A flat f32 tensor for safetensors.

@@ -32,14 +32,32 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .unwrap()
 }
 
+/// The fused CPU update and the tensor-op update that other devices run.
+fn both_paths(config: &OptimConfig) -> [(&'static str, AdamW); 2] {
+    [
+        ("fused CPU path", AdamW::new(config)),
+        ("tensor path", AdamW::new(config).with_tensor_ops_on_cpu()),
+    ]
+}
+
 #[test]
 fn adamw_with_global_clipping_matches_pytorch() {
+    let config = fixture_config();
+    for (label, optim) in both_paths(&config) {
+        matches_pytorch(label, optim);
+    }
+}
+
+fn fixture() -> serde_json::Value {
     let path =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/optimizer/adamw.json");
-    let fixture: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn fixture_config() -> OptimConfig {
+    let fixture = fixture();
     let c = &fixture["config"];
-    let config = OptimConfig {
+    OptimConfig {
         lr: 1.0,
         beta1: c["beta1"].as_f64().unwrap(),
         beta2: c["beta2"].as_f64().unwrap(),
@@ -48,7 +66,12 @@ fn adamw_with_global_clipping_matches_pytorch() {
         clip_norm: c["clip_norm"].as_f64(),
         accumulation: 1,
         group_lr: Default::default(),
-    };
+    }
+}
+
+fn matches_pytorch(label: &str, mut optim: AdamW) {
+    let fixture = fixture();
+    let config = fixture_config();
     let device = Device::default().autodiff();
     let tensor = |v: Vec<f32>, shape: Vec<usize>| TensorData::new(v, shape);
     let mut model = Pair {
@@ -64,7 +87,6 @@ fn adamw_with_global_clipping_matches_pytorch() {
                 .require_grad(),
         ),
     };
-    let mut optim = AdamW::new(&config);
     let inner = Device::default();
     for (i, step) in fixture["steps"].as_array().unwrap().iter().enumerate() {
         let mut grads = GradientsParams::new();
@@ -80,7 +102,7 @@ fn adamw_with_global_clipping_matches_pytorch() {
         let want_norm = step["norm"].as_f64().unwrap();
         assert!(
             (norm - want_norm).abs() <= 1e-5 * want_norm,
-            "step {i}: norm {norm} vs {want_norm}"
+            "{label}, step {i}: norm {norm} vs {want_norm}"
         );
         let lr = step["lr"].as_f64().unwrap();
         let factor = clip_factor(norm, config.clip_norm);
@@ -96,7 +118,7 @@ fn adamw_with_global_clipping_matches_pytorch() {
                 .fold(0.0f32, f32::max);
             assert!(
                 worst <= 1e-6,
-                "step {i}, {name}: max |Δ| {worst}: {got:?} vs {want:?}"
+                "{label}, step {i}, {name}: max |Δ| {worst}: {got:?} vs {want:?}"
             );
         }
     }
@@ -105,6 +127,33 @@ fn adamw_with_global_clipping_matches_pytorch() {
 
 #[test]
 fn saved_state_continues_exactly() {
+    for (label, (make, reload)) in [
+        (
+            "fused CPU path",
+            (
+                AdamW::new as fn(&OptimConfig) -> AdamW,
+                AdamW::new as fn(&OptimConfig) -> AdamW,
+            ),
+        ),
+        ("tensor path", (tensor_ops, tensor_ops)),
+        (
+            "fused, resumed on the tensor path",
+            (AdamW::new, tensor_ops),
+        ),
+    ] {
+        continues_exactly(label, make, reload);
+    }
+}
+
+fn tensor_ops(config: &OptimConfig) -> AdamW {
+    AdamW::new(config).with_tensor_ops_on_cpu()
+}
+
+fn continues_exactly(
+    label: &str,
+    make: fn(&OptimConfig) -> AdamW,
+    reload: fn(&OptimConfig) -> AdamW,
+) {
     let config = OptimConfig {
         lr: 1.0,
         beta1: 0.9,
@@ -129,25 +178,25 @@ fn saved_state_continues_exactly() {
     };
     // Straight: three steps.
     let mut straight = start();
-    let mut optim = AdamW::new(&config);
+    let mut optim = make(&config);
     for k in [0.5, -1.0, 2.0] {
         let mut g = grads_for(&straight, k);
         straight = optim.step(straight, &mut g, 1.0, &|_| 1e-2);
     }
     // Two steps, save, a fresh optimizer loads, one more step.
     let mut resumed = start();
-    let mut optim = AdamW::new(&config);
+    let mut optim = make(&config);
     for k in [0.5, -1.0] {
         let mut g = grads_for(&resumed, k);
         resumed = optim.step(resumed, &mut g, 1.0, &|_| 1e-2);
     }
     let file = std::env::temp_dir().join(format!("stpi-adamw-{}.safetensors", std::process::id()));
     optim.save(&file).unwrap();
-    let mut reloaded = AdamW::new(&config);
+    let mut reloaded = reload(&config);
     reloaded.load(&file).unwrap();
     std::fs::remove_file(&file).unwrap();
     let mut g = grads_for(&resumed, 2.0);
     resumed = reloaded.step(resumed, &mut g, 1.0, &|_| 1e-2);
-    assert_eq!(host(straight.a.val()), host(resumed.a.val()));
-    assert_eq!(host(straight.b.val()), host(resumed.b.val()));
+    assert_eq!(host(straight.a.val()), host(resumed.a.val()), "{label}");
+    assert_eq!(host(straight.b.val()), host(resumed.b.val()), "{label}");
 }
