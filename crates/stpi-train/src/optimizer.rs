@@ -350,7 +350,7 @@ fn host_update<const D: usize>(
         one_minus_beta2: (1.0 - o.beta2) as f32,
         bias2_sqrt: bias2_sqrt as f32,
         eps: o.eps as f32,
-        decay: (o.weight_decay != 0.0).then_some((1.0 - lr * o.weight_decay) as f32),
+        decay: (1.0 - lr * o.weight_decay) as f32,
         step_size: (lr / bias1) as f32,
     };
     fused_update(&k, &mut values, &grad, &mut m.exp_avg, &mut m.exp_avg_sq);
@@ -367,7 +367,8 @@ struct Coefficients {
     one_minus_beta2: f32,
     bias2_sqrt: f32,
     eps: f32,
-    decay: Option<f32>,
+    /// 1 − lr·weight_decay.
+    decay: f32,
     step_size: f32,
 }
 
@@ -382,20 +383,13 @@ fn fused_update(k: &Coefficients, p: &mut [f32], g: &[f32], m: &mut [f32], v: &m
         .zip(m.par_chunks_mut(CHUNK))
         .zip(v.par_chunks_mut(CHUNK))
         .for_each(|(((p, g), m), v)| {
-            for i in 0..p.len() {
-                let g = if k.grad_scale == 1.0 {
-                    g[i]
-                } else {
-                    g[i] * k.grad_scale
-                };
-                m[i] = m[i] * k.beta1 + g * k.one_minus_beta1;
-                v[i] = v[i] * k.beta2 + g * g * k.one_minus_beta2;
-                let denom = v[i].sqrt() / k.bias2_sqrt + k.eps;
-                let decayed = match k.decay {
-                    Some(d) => p[i] * d,
-                    None => p[i],
-                };
-                p[i] = decayed - m[i] / denom * k.step_size;
+            // Branch-free so it vectorises: a scale or decay of exactly 1 changes no bit.
+            for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let g = g * k.grad_scale;
+                *m = *m * k.beta1 + g * k.one_minus_beta1;
+                *v = *v * k.beta2 + g * g * k.one_minus_beta2;
+                let denom = v.sqrt() / k.bias2_sqrt + k.eps;
+                *p = *p * k.decay - *m / denom * k.step_size;
             }
         });
 }
