@@ -9,8 +9,10 @@
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
-//! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`].
+//! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`];
+//! - [`allocator`]: mimalloc, which every binary and test of this crate allocates through.
 
+pub mod allocator;
 pub mod batch;
 pub mod bench;
 pub mod checkpoint;

@@ -339,6 +339,12 @@ fn host_update<const D: usize>(
         exp_avg: vec![0.0; n],
         exp_avg_sq: vec![0.0; n],
     });
+    // Resume refuses a checkpoint whose model shapes differ, so stored moments always fit.
+    assert!(
+        m.exp_avg.len() == n && m.exp_avg_sq.len() == n && grad.len() == n,
+        "AdamW state of `{path}` holds {} values for a parameter of {n}",
+        m.exp_avg.len()
+    );
     m.step += 1;
     let bias1 = 1.0 - o.beta1.powi(m.step as i32);
     let bias2_sqrt = (1.0 - o.beta2.powi(m.step as i32)).sqrt();

@@ -101,6 +101,7 @@ enum Command {
 }
 
 fn main() {
+    stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let device = match cli.device.device() {
         Ok(device) => device,

@@ -79,6 +79,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    stpi_train::allocator::keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {

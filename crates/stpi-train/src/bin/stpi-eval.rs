@@ -92,6 +92,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

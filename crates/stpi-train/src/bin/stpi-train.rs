@@ -71,6 +71,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
     if cli.dry_run {
         return match dry_run(&cli) {
