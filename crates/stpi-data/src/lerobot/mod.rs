@@ -651,7 +651,9 @@ fn read_v30_meta(root: &Path, info: &Info, config: &LeRobotConfig) -> Result<Met
     for e in &mut episodes {
         if let (Some(f), Some(r)) = (e.data_file, &e.rows) {
             let start = file_start[&f];
-            e.rows = Some(r.start - start..r.end - start);
+            // Saturating: a malformed range (to < from) then reads nothing and is reported as
+            // a row-count mismatch, not an overflow.
+            e.rows = Some(r.start - start..r.end.saturating_sub(start));
         }
     }
 

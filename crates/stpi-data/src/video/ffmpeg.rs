@@ -87,14 +87,19 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
             ),
         }
     })?;
-    // Read stdout to the end before waiting, or a full pipe would block ffmpeg forever; stderr
-    // is small (errors only) and read after.
+    // Both pipes are drained at once: a broken stream can make ffmpeg write an error per frame,
+    // and a full stderr pipe would block it while we wait for stdout to end.
+    let stderr_pipe = child.stderr.take();
+    let errors = std::thread::spawn(move || {
+        let mut text = String::new();
+        if let Some(mut s) = stderr_pipe {
+            let _ = s.read_to_string(&mut text);
+        }
+        text
+    });
     let mut raw = Vec::with_capacity(frame_bytes * count);
     let read = child.stdout.take().map(|mut s| s.read_to_end(&mut raw));
-    let mut stderr = String::new();
-    if let Some(mut s) = child.stderr.take() {
-        let _ = s.read_to_string(&mut stderr);
-    }
+    let stderr = errors.join().unwrap_or_default();
     let status = child.wait().map_err(|e| DataError::io(at.clone(), e))?;
     if let Some(Err(e)) = read {
         return Err(DataError::io(at, e));
