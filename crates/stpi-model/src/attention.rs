@@ -8,10 +8,9 @@
 
 use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
-use burn::tensor::{Bool, Device, Int, Tensor, TensorData, activation::softmax};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 
-/// Fill value for hidden scores: finite, so an all-hidden row stays finite.
-const MASKED_SCORE: f32 = -2.381_976_3e38;
+use crate::kernels::{self, masked_softmax, matmul};
 
 /// Attention of `q` over `k`/`v` where several query heads share one key/value head.
 ///
@@ -26,22 +25,14 @@ pub fn grouped_attention(
 ) -> Tensor<4> {
     let [batch, heads, q_len, head_dim] = q.dims();
     let kv_heads = k.dims()[1];
-    let k_len = k.dims()[2];
     let groups = heads / kv_heads;
     let scale = (head_dim as f64).powf(-0.5);
     // Query heads h·groups … h·groups + groups − 1 share kv head h (HF `repeat_kv` order), so the
     // groups fold into the query axis and one matmul serves them without copying keys.
     let q = q.reshape([batch, kv_heads, groups * q_len, head_dim]);
-    let scores = q.matmul(k.swap_dims(2, 3)) * scale; // [b, kv, groups·q, k]
-    let scores = scores.reshape([batch, kv_heads, groups, q_len, k_len]);
-    let hidden = visible
-        .bool_not()
-        .reshape([batch, 1, 1, q_len, k_len])
-        .expand([batch, kv_heads, groups, q_len, k_len]);
-    let probs = softmax(scores.mask_fill(hidden, MASKED_SCORE), 4);
-    let probs = probs.reshape([batch, kv_heads, groups * q_len, k_len]);
-    probs
-        .matmul(v) // [b, kv, groups·q, d]
+    let scores = matmul(q, k.swap_dims(2, 3)); // [b, kv, groups·q, k]
+    let probs = masked_softmax(scores, visible, scale);
+    matmul(probs, v) // [b, kv, groups·q, d]
         .reshape([batch, heads, q_len, head_dim])
 }
 
@@ -81,12 +72,28 @@ pub fn prefix_lm_visibility(
 pub(crate) fn self_attention(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, heads: usize) -> Tensor<3> {
     let [batch, seq, width] = q.dims();
     let head_dim = width / heads;
+    let scale = (head_dim as f64).powf(-0.5);
     let split = |t: Tensor<3>| t.reshape([batch, seq, heads, head_dim]).swap_dims(1, 2); // [b, h, s, d]
-    let options = AttentionModuleOptions {
-        scale: Some((head_dim as f64).powf(-0.5)),
-        ..Default::default()
+    let attended = if kernels::apply_to(&q) {
+        // Burn's attention op runs composed under autodiff; the fused kernels do not.
+        let everything = Tensor::<3, Bool>::from_data(
+            TensorData::new(vec![true; batch * seq * seq], [batch, seq, seq]),
+            &q.device(),
+        );
+        let probs = kernels::masked_softmax(
+            matmul(split(q), split(k).swap_dims(2, 3)),
+            everything,
+            scale,
+        );
+        matmul(probs, split(v))
+    } else {
+        let options = AttentionModuleOptions {
+            scale: Some(scale),
+            ..Default::default()
+        };
+        attention(split(q), split(k), split(v), None, None, options)
     };
-    attention(split(q), split(k), split(v), None, None, options)
+    attended
         .swap_dims(1, 2) // [b, s, h, d]
         .reshape([batch, seq, width])
 }

@@ -8,7 +8,6 @@
 use burn::module::{Initializer, Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -17,6 +16,7 @@ use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::interpolate::bicubic_antialiased;
+use crate::kernels::{gelu_erf, linear};
 use crate::layer_norm::LayerNorm;
 use crate::siglip::check_vit_sizes;
 
@@ -260,12 +260,12 @@ impl Dinov2Attention {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let qkv = &self.attention;
         let attended = self_attention(
-            qkv.query.forward(x.clone()),
-            qkv.key.forward(x.clone()),
-            qkv.value.forward(x),
+            linear(&qkv.query, x.clone()),
+            linear(&qkv.key, x.clone()),
+            linear(&qkv.value, x),
             qkv.heads,
         );
-        self.output.dense.forward(attended)
+        linear(&self.output.dense, attended)
     }
 }
 
@@ -293,7 +293,7 @@ pub struct Dinov2Mlp {
 impl Dinov2Mlp {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2.forward(gelu(self.fc1.forward(x)))
+        linear(&self.fc2, gelu_erf(linear(&self.fc1, x)))
     }
 }
 

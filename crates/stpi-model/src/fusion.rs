@@ -6,6 +6,8 @@ use burn::nn::Linear;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::kernels::linear;
+
 /// Which observations the prefix carries (the paper's observation ablation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Observation {
@@ -83,7 +85,7 @@ impl Fusion {
         let [batch, tokens, _] = f_v.dims();
         let [_, _, time_width] = phi.dims();
         let phi = phi.expand([batch, tokens, time_width]);
-        self.linear.forward(Tensor::cat(vec![f_v, f_g, phi], 2))
+        linear(&self.linear, Tensor::cat(vec![f_v, f_g, phi], 2))
     }
 }
 

@@ -6,11 +6,11 @@
 
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
-use burn::tensor::activation::sigmoid;
 use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
+use crate::kernels::{gelu_glu, linear, matmul};
 use crate::mixture::{ExpertTokens, joint_forward};
 use crate::rms_norm::RmsNorm;
 use crate::rope::RopeTables;
@@ -208,19 +208,6 @@ pub struct GemmaAttention {
     pub o_proj: Linear,
 }
 
-/// HF's `gelu_pytorch_tanh`, `0.5·x·(1 + tanh(√(2/π)·(x + 0.044715·x³)))`, computed as
-/// `x·σ(2√(2/π)·x·(1 + 0.044715·x²))`: the same function (`1 + tanh(u) = 2σ(2u)`), but Burn's
-/// `gelu_approximate` cubes through `powf` and Flex's `tanh` is libm's scalar `tanhf`, which
-/// together took ~9 % of a CPU training step; this is 6 elementwise ops instead of 8, none of
-/// them `powf` or `tanh`.
-pub(crate) fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    const TWO_SQRT_2_OVER_PI: f64 =
-        2.0 * core::f64::consts::FRAC_2_SQRT_PI * core::f64::consts::FRAC_1_SQRT_2;
-    let u =
-        (x.clone().square() * (0.044_715 * TWO_SQRT_2_OVER_PI) + TWO_SQRT_2_OVER_PI) * x.clone();
-    sigmoid(u) * x
-}
-
 /// GeGLU with tanh-GELU (`gelu_pytorch_tanh`).
 #[derive(Module, Debug)]
 pub struct GemmaMlp {
@@ -232,8 +219,8 @@ pub struct GemmaMlp {
 impl GemmaMlp {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let gate = gelu_tanh(self.gate_proj.forward(x.clone()));
-        self.down_proj.forward(gate * self.up_proj.forward(x))
+        let hidden = gelu_glu(linear(&self.gate_proj, x.clone()), linear(&self.up_proj, x));
+        linear(&self.down_proj, hidden)
     }
 }
 
@@ -276,9 +263,9 @@ impl GemmaLayer {
         };
         let attn = &self.self_attn;
         Projected {
-            q: rope.apply(heads(attn.q_proj.forward(y.clone()), config.heads)),
-            k: rope.apply(heads(attn.k_proj.forward(y.clone()), config.kv_heads)),
-            v: heads(attn.v_proj.forward(y), config.kv_heads),
+            q: rope.apply(heads(linear(&attn.q_proj, y.clone()), config.heads)),
+            k: rope.apply(heads(linear(&attn.k_proj, y.clone()), config.kv_heads)),
+            v: heads(linear(&attn.v_proj, y), config.kv_heads),
             gate,
         }
     }
@@ -297,7 +284,7 @@ impl GemmaLayer {
         let attended = attended
             .swap_dims(1, 2)
             .reshape([batch, seq, heads * head_dim]);
-        let x = gated_residual(x, self.self_attn.o_proj.forward(attended), gate);
+        let x = gated_residual(x, linear(&self.self_attn.o_proj, attended), gate);
         let (y, gate) = self.post_attention_layernorm.forward(x.clone(), cond);
         gated_residual(x, self.mlp.forward(y), gate)
     }
@@ -341,7 +328,9 @@ impl Gemma {
             .as_ref()
             .expect("logits() on a decoder built without a vocabulary");
         let table = embedding.weight.val(); // [vocab, width]
-        hidden.matmul(table.transpose().unsqueeze::<3>())
+        let [batch, seq, width] = hidden.dims();
+        let vocab = table.dims()[0];
+        matmul(hidden.reshape([batch * seq, width]), table.transpose()).reshape([batch, seq, vocab])
     }
 
     /// Full forward of already-embedded tokens through every layer and the final norm: the

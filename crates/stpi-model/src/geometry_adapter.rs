@@ -3,10 +3,10 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::kernels::{gelu_erf, linear};
 use crate::layer_norm::LayerNorm;
 
 /// PyTorch's `nn.LayerNorm` default: the adapter has no checkpoint of its own to take one from.
@@ -51,8 +51,7 @@ pub struct GeometryAdapter {
 impl GeometryAdapter {
     /// x: [batch, tokens, input_width] (patch tokens only) → [batch, tokens, D]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2
-            .forward(gelu(self.fc1.forward(self.norm.forward(x))))
+        linear(&self.fc2, gelu_erf(linear(&self.fc1, self.norm.forward(x))))
     }
 }
 

@@ -3,10 +3,10 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::kernels::{gelu_erf, linear};
 use crate::layer_norm::LayerNorm;
 
 /// PyTorch's `nn.LayerNorm` default: the heads are new and have no checkpoint to take one from.
@@ -53,8 +53,10 @@ pub struct RegressionHead {
 impl RegressionHead {
     /// x: [batch, K, D] (one hidden state per prompt) → [batch, K, n]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.out
-            .forward(gelu(self.hidden.forward(self.norm.forward(x))))
+        linear(
+            &self.out,
+            gelu_erf(linear(&self.hidden, self.norm.forward(x))),
+        )
     }
 }
 

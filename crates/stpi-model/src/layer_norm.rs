@@ -5,7 +5,7 @@
 //! module path equal to the checkpoint key, so import needs no per-type renaming.
 
 use burn::module::{Initializer, Module, Param};
-use burn::tensor::{Device, FloatDType, Tensor, module::layer_norm};
+use burn::tensor::{Device, FloatDType, Tensor};
 
 /// `y = (x − mean) / √(var + eps) · weight + bias` over the last axis (biased variance).
 #[derive(Module, Debug)]
@@ -30,10 +30,10 @@ impl LayerNorm {
         // Statistics in f32 whatever the activation dtype, as PyTorch's kernels accumulate:
         // the variance over 1024+ channels is too coarse in bf16.
         let dtype = x.dtype();
-        let y = layer_norm(
+        let y = crate::kernels::layer_norm(
             x.cast(FloatDType::F32),
             self.weight.val().cast(FloatDType::F32),
-            Some(self.bias.val().cast(FloatDType::F32)),
+            self.bias.val().cast(FloatDType::F32),
             self.eps,
         );
         y.cast(dtype)

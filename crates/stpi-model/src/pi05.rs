@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
 use crate::gemma::{Gemma, GemmaConfig};
+use crate::kernels::linear;
 use crate::mixture::check_compatible;
 use crate::paligemma::{PaliGemma, PaliGemmaConfig};
 
@@ -100,10 +101,10 @@ impl ActionIo {
     pub fn time_conditioning(&self, t: &[f32], device: &Device) -> Tensor<2> {
         let width = self.time_mlp_in.weight.dims()[0];
         let emb = sincos_time_embedding(t, width, 4e-3, 4.0, device);
-        silu(
-            self.time_mlp_out
-                .forward(silu(self.time_mlp_in.forward(emb))),
-        )
+        silu(linear(
+            &self.time_mlp_out,
+            silu(linear(&self.time_mlp_in, emb)),
+        ))
     }
 }
 

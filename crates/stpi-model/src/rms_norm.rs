@@ -4,6 +4,8 @@ use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, FloatDType, Tensor};
 
+use crate::kernels::{linear, rms_normalize};
+
 /// One norm type serves both experts so that a decoder layer is the same module whether it
 /// belongs to the VLM or to the action expert; only which half is present differs.
 ///
@@ -50,11 +52,10 @@ impl RmsNorm {
         // squares loses too much in bf16.
         let dtype = x.dtype();
         let x = x.cast(FloatDType::F32);
-        let rms = (x.clone().square().mean_dim(2) + self.eps).sqrt();
-        let normed = x / rms;
+        let normed = rms_normalize(x, self.eps);
         match (&self.dense, cond) {
             (Some(dense), Some(cond)) => {
-                let modulation = dense.forward(cond.clone()).unsqueeze_dim::<3>(1); // [b, 1, 3·w]
+                let modulation = linear(dense, cond.clone()).unsqueeze_dim::<3>(1); // [b, 1, 3·w]
                 let width = normed.dims()[2];
                 let part = |i: usize| modulation.clone().narrow(2, i * width, width);
                 let y =

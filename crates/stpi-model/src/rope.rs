@@ -29,12 +29,13 @@ pub struct RopeTables {
 }
 
 impl RopeTables {
+    /// The (cos, sin) tables, each [batch, 1, seq, head_dim].
+    pub fn parts(&self) -> (Tensor<4>, Tensor<4>) {
+        (self.cos.clone(), self.sin.clone())
+    }
+
     /// x: [batch, heads, seq, head_dim] → same shape, rotated.
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        let half = x.dims()[3] / 2;
-        let first = x.clone().narrow(3, 0, half);
-        let second = x.clone().narrow(3, half, half);
-        let rotated = Tensor::cat(vec![second.neg(), first], 3);
-        x * self.cos.clone() + rotated * self.sin.clone()
+        crate::kernels::rope(x, self.cos.clone(), self.sin.clone())
     }
 }

@@ -13,8 +13,8 @@ use serde_json::Value;
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
-use crate::gemma::gelu_tanh;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
+use crate::kernels::{gelu_tanh, linear};
 use crate::layer_norm::LayerNorm;
 
 /// Sizes of a SigLIP vision tower.
@@ -202,12 +202,12 @@ impl SiglipAttention {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let attended = self_attention(
-            self.q_proj.forward(x.clone()),
-            self.k_proj.forward(x.clone()),
-            self.v_proj.forward(x),
+            linear(&self.q_proj, x.clone()),
+            linear(&self.k_proj, x.clone()),
+            linear(&self.v_proj, x),
             self.heads,
         );
-        self.out_proj.forward(attended)
+        linear(&self.out_proj, attended)
     }
 }
 
@@ -221,7 +221,7 @@ pub struct SiglipMlp {
 impl SiglipMlp {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2.forward(gelu_tanh(self.fc1.forward(x)))
+        linear(&self.fc2, gelu_tanh(linear(&self.fc1, x)))
     }
 }
 

@@ -14,6 +14,7 @@ use crate::fusion::{Fusion, FusionConfig, Observation, history_pool};
 use crate::gemma::{Gemma, GemmaConfig};
 use crate::geometry_adapter::{GeometryAdapter, GeometryAdapterConfig};
 use crate::heads::{RegressionHead, RegressionHeadConfig};
+use crate::kernels::linear;
 use crate::mixture::{ExpertTokens, KvCache, check_compatible, joint_forward};
 use crate::pi05::ActionIo;
 use crate::prompts::{Attention, PromptMask, Prompts, SequenceLayout, Validity};
@@ -315,9 +316,10 @@ impl StPi {
         let d = config.llm.width;
         let flat = |t: Tensor<5>| t.reshape([batch * images, channels, height, width]);
 
-        let f_v = self
-            .vision_proj
-            .forward(self.vision.forward(flat(obs.siglip_pixels.clone())));
+        let f_v = linear(
+            &self.vision_proj,
+            self.vision.forward(flat(obs.siglip_pixels.clone())),
+        );
         let f_g = if config.observation.uses_geometry() {
             let patches = self
                 .geometry
@@ -458,7 +460,7 @@ impl StPi {
             Tensor::<2, Int>::from_data(TensorData::new(start, [batch, horizon]), &device);
         let openpi_time: Vec<f32> = tau.iter().map(|t| 1.0 - t).collect();
         let cond = self.action_io.time_conditioning(&openpi_time, &device);
-        let suffix = self.action_io.action_in_proj.forward(noisy);
+        let suffix = linear(&self.action_io.action_in_proj, noisy);
 
         let velocities: Vec<Tensor<3>> = self
             .config
@@ -478,10 +480,7 @@ impl StPi {
                     visible,
                     Some(&plan.cache),
                 );
-                self.action_io
-                    .action_out_proj
-                    .forward(out.hidden.remove(0))
-                    .neg()
+                linear(&self.action_io.action_out_proj, out.hidden.remove(0)).neg()
             })
             .collect();
         match <[Tensor<3>; 2]>::try_from(velocities) {

@@ -5,11 +5,11 @@ use std::f64::consts::TAU;
 
 use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::gelu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
+use crate::kernels::{gelu_erf, linear};
 
 /// Sizes of φ(t). Every field may be omitted from a config file and takes the paper's value.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -90,8 +90,10 @@ pub struct TimeEncoder {
 impl TimeEncoder {
     /// t: [batch, frames] seconds relative to the current frame (t ≤ 0) → [batch, frames, D_t]
     pub fn forward(&self, t: Tensor<2>) -> Tensor<3> {
-        self.mlp_out
-            .forward(gelu(self.mlp_in.forward(self.fourier_features(t))))
+        linear(
+            &self.mlp_out,
+            gelu_erf(linear(&self.mlp_in, self.fourier_features(t))),
+        )
     }
 
     /// `[cos 2πtB, sin 2πtB]`, all cosines first.

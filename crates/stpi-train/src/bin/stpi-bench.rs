@@ -33,6 +33,10 @@ struct Cli {
     /// Device to run on: flex (CPU), cuda:N (build with --features cuda) or wgpu.
     #[arg(long, default_value = "flex", global = true)]
     device: DeviceChoice,
+    /// Run Burn's composed ops instead of stpi's fused CPU kernels (matmul, GELU/GeGLU, RMS
+    /// normalisation, masked softmax), to measure what the kernels gain.
+    #[arg(long, global = true)]
+    composed_ops: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -103,6 +107,7 @@ enum Command {
 fn main() {
     stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
+    stpi_model::kernels::set_enabled(!cli.composed_ops);
     let device = match cli.device.device() {
         Ok(device) => device,
         Err(message) => {
@@ -175,6 +180,7 @@ fn main() {
                 "device": format!("{:?}", cli.device),
                 "threads": std::env::var("RAYON_NUM_THREADS").ok(),
                 "preset": preset,
+                "fused_kernels": !cli.composed_ops,
                 "timing": timing,
                 "matmul_gflops": matmul_gflops(&device, 10),
             });
