@@ -10,7 +10,7 @@ use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
-use crate::kernels::{gelu_glu, linear, matmul};
+use crate::kernels::{embedding, gelu_glu, linear, matmul};
 use crate::mixture::{ExpertTokens, joint_forward};
 use crate::rms_norm::RmsNorm;
 use crate::rope::RopeTables;
@@ -312,11 +312,11 @@ impl Gemma {
     ///
     /// ids: [batch, seq] → [batch, seq, width]
     pub fn embed(&self, ids: Tensor<2, Int>) -> Tensor<3> {
-        let embedding = self
+        let table = self
             .embed_tokens
             .as_ref()
             .expect("embed() on a decoder built without a vocabulary");
-        embedding.forward(ids) * (self.config.width as f64).sqrt()
+        embedding(table.weight.val(), ids) * (self.config.width as f64).sqrt()
     }
 
     /// LM logits with the output head tied to the embedding table.

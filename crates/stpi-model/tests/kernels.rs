@@ -3,7 +3,7 @@
 
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Int, Tensor};
 use stpi_model::kernels::{self, reference};
 
 fn device() -> Device {
@@ -118,6 +118,80 @@ fn matmul_matches_burn_for_batched_and_strided_operands() {
         |t| reference::matmul(t[0].clone(), t[1].clone()),
         &[a, b],
         1e-5,
+    );
+
+    // The same with a transposed rhs (x · Wᵀ, as a linear layer's input gradient), which gemm
+    // repacks itself.
+    let a = random([300, 256], &d);
+    let w = random([200, 256], &d);
+    assert_agree(
+        "matmul threaded, transposed rhs",
+        |t| kernels::matmul(t[0].clone(), t[1].clone().transpose()),
+        |t| reference::matmul(t[0].clone(), t[1].clone().transpose()),
+        &[a, w],
+        1e-5,
+    );
+}
+
+#[test]
+fn matmul_is_bit_identical_on_any_number_of_threads() {
+    let d = Device::flex();
+    let x = Tensor::<2>::random([300, 256], Distribution::Normal(0.0, 1.0), &d);
+    let w = Tensor::<2>::random([200, 256], Distribution::Normal(0.0, 1.0), &d);
+    // x · Wᵀ is split into column blocks by the kernel, x · W threaded by gemm.
+    let products = || {
+        kernels::on_compute_pool(|| {
+            [
+                kernels::matmul(x.clone(), w.clone().transpose()).into_data(),
+                kernels::matmul(x.clone(), w.clone().transpose().reshape([256, 200])).into_data(),
+            ]
+        })
+    };
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool")
+            .install(products)
+    };
+    let one = on(1);
+    for threads in [2, 3] {
+        assert_eq!(on(threads), one, "{threads} threads differ from one");
+    }
+}
+
+#[test]
+fn embedding_matches_burn_with_repeated_and_unused_ids() {
+    // Ids 3 and 9 repeat, so their rows sum several gradients; most of the 40 rows are unused
+    // and the 40 × 500 gradient spans several chunks of the pass.
+    let ids = [[3, 9, 0, 3], [9, 39, 3, 1]];
+    let d = device();
+    let table = random([40, 500], &d);
+    let tracked_ids = Tensor::<2, Int>::from_data(ids, &d);
+    let projection = Tensor::<3>::random([2, 4, 500], Distribution::Normal(0.0, 1.0), &d);
+    let (ours, our_grad) = value_and_grads(
+        |t| kernels::embedding(t[0].clone(), tracked_ids.clone()),
+        std::slice::from_ref(&table),
+        &projection,
+    );
+    let (theirs, their_grad) = value_and_grads(
+        |t| reference::embedding(t[0].clone(), tracked_ids.clone()),
+        std::slice::from_ref(&table),
+        &projection,
+    );
+    assert_eq!(ours.into_data(), theirs.into_data(), "rows differ");
+    let err = relative_error(our_grad[0].clone(), their_grad[0].clone());
+    assert!(err < 1e-6, "table gradient differs by {err:e}");
+
+    // Without autodiff.
+    let plain = Device::flex();
+    let (table, ids) = (
+        Tensor::<2>::from_data(table.to_data(), &plain),
+        Tensor::<2, Int>::from_data(ids, &plain),
+    );
+    assert_eq!(
+        kernels::embedding(table.clone(), ids.clone()).into_data(),
+        reference::embedding(table, ids).into_data()
     );
 }
 

@@ -1,6 +1,7 @@
 //! Data parallelism over several devices: one model replica per device, each micro-batch of a
-//! step on its own replica in its own thread, gradients gathered onto the first device and
-//! summed there in a fixed order, one optimizer step, replicas refreshed from the result.
+//! step on its own replica in its own thread (the first on the calling one), gradients gathered
+//! onto the first device and summed there in a fixed order, one optimizer step, replicas
+//! refreshed from the result.
 //!
 //! Micro-batch `m` of replica `r` is the step's micro-batch `m·R + r`, with that index's random
 //! draws and a loss scaled by 1/(R·accumulation), so R replicas with accumulation A compute
@@ -99,17 +100,23 @@ impl Replicas {
         if batches.len() == 1 {
             return Ok(vec![one(model, &batches[0], draws[0])?]);
         }
-        let replicas: Vec<&StPi> = std::iter::once(model).chain(&self.others).collect();
+        // Replica 0 runs on this thread, which may be one of the kernels' pool threads
+        // (`on_compute_pool`): waiting in `join` would leave that thread idle.
         std::thread::scope(|scope| {
-            let handles: Vec<_> = replicas
+            let others: Vec<_> = self
+                .others
                 .iter()
-                .zip(batches)
-                .zip(draws)
+                .zip(&batches[1..])
+                .zip(&draws[1..])
                 .map(|((replica, batch), draw)| scope.spawn(move || one(replica, batch, *draw)))
                 .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("a replica thread panicked"))
+            let first = one(model, &batches[0], draws[0]);
+            std::iter::once(first)
+                .chain(
+                    others
+                        .into_iter()
+                        .map(|h| h.join().expect("a replica thread panicked")),
+                )
                 .collect()
         })
     }

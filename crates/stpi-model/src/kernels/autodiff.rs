@@ -9,7 +9,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind, binary, unary};
 use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
-use burn::backend::tensor::{BoolTensor, FloatTensor};
+use burn::backend::tensor::{BoolTensor, FloatTensor, IntTensor};
 
 use super::FusedOps;
 use super::host;
@@ -143,6 +143,21 @@ impl Backward<Flex, 1> for Rope {
 }
 
 #[derive(Debug)]
+struct Embedding;
+
+impl Backward<Flex, 1> for Embedding {
+    /// The token ids and the table's row count.
+    type State = (FlexTensor, usize);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let (ids, rows) = ops.state;
+        unary::<Flex, _>(ops.parents, ops.node, grads, |grad| {
+            host::embedding_backward(&grad, &ids, rows)
+        });
+    }
+}
+
+#[derive(Debug)]
 struct LayerNorm;
 
 impl Backward<Flex, 3> for LayerNorm {
@@ -258,6 +273,19 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         let out = host::rope(x.primitive(), &cos, &sin, 1.0);
         match Rope.prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => prep.finish((cos, sin), out),
+            OpsKind::UnTracked(prep) => prep.finish(out),
+        }
+    }
+
+    fn fused_embedding(table: FloatTensor<Self>, ids: IntTensor<Self>) -> FloatTensor<Self> {
+        let out = host::embedding(table.primitive(), &ids);
+        let rows = table.primitive().layout().shape()[0];
+        match Embedding
+            .prepare::<C>([table.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish((ids, rows), out),
             OpsKind::UnTracked(prep) => prep.finish(out),
         }
     }

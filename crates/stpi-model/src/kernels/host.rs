@@ -10,6 +10,7 @@
 //! step's single-threaded time.
 
 use std::mem::MaybeUninit;
+use std::ops::Range;
 
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::tensor::{Bytes, DType, Shape};
@@ -21,6 +22,31 @@ const CHUNK: usize = 1 << 14;
 
 /// Below this many multiply-adds a matrix runs on one thread (as Flex's own threshold).
 const PARALLEL_GEMM_OPS: usize = 192 * 192 * 192;
+
+/// Output columns per task when [`matmul`] splits a product with a transposed rhs itself: one
+/// AVX-512 microkernel panel (64 rows of gemm's transposed problem), and a fixed width so that
+/// the result does not depend on the thread count.
+const SPLIT_COLUMNS: usize = 64;
+
+/// Above this many output columns gemm's own threading packs the transposed rhs per thread and
+/// is as fast as the split (measured at 676 × 768 → 3072: 5 % faster; at ≤ 768 columns the split
+/// is 15–100 % faster).
+const SPLIT_MAX_COLUMNS: usize = 2048;
+
+/// The first element of an output matrix, shared by tasks that write disjoint columns of it.
+#[derive(Clone, Copy)]
+struct Columns(*mut f32);
+
+// SAFETY: every task holding the pointer writes its own columns only.
+unsafe impl Send for Columns {}
+unsafe impl Sync for Columns {}
+
+impl Columns {
+    /// Through a method, so that closures capture the whole (`Send`) wrapper.
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
 
 /// A contiguous f32 view of `tensor`, copied only when its layout is not already dense.
 fn dense(tensor: &FlexTensor) -> FlexTensor {
@@ -136,23 +162,26 @@ pub(super) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     let (l_data, r_data) = (lhs.storage::<f32>(), rhs.storage::<f32>());
 
     let per_matrix = m * n;
-    let run = |b: usize, dst: &mut [MaybeUninit<f32>], parallelism: gemm::Parallelism| {
+    // Columns `cols` of output matrix `b`, whose first element is at `dst`.
+    let run = |b: usize, dst: *mut f32, cols: Range<usize>, parallelism: gemm::Parallelism| {
         // SAFETY: the offsets and strides come from the operands' own layouts, so every element
-        // gemm reads lies in their storage; `dst` holds exactly one m × n row-major matrix, which
-        // gemm writes in full without reading it (`read_dst` false).
+        // gemm reads lies in their storage; `dst` starts one m × n row-major matrix, of which
+        // gemm writes the columns `cols` in full without reading them (`read_dst` false).
         unsafe {
             gemm::gemm(
                 m,
-                n,
+                cols.len(),
                 k,
-                dst.as_mut_ptr().cast::<f32>(),
+                dst.add(cols.start),
                 1,
                 n as isize,
                 false,
                 l_data.as_ptr().offset(l_off[b]),
                 l_cs,
                 l_rs,
-                r_data.as_ptr().offset(r_off[b]),
+                r_data
+                    .as_ptr()
+                    .offset(r_off[b] + cols.start as isize * r_cs),
                 r_cs,
                 r_rs,
                 0.0,
@@ -164,6 +193,9 @@ pub(super) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
             );
         }
     };
+    let whole = |b: usize, dst: &mut [MaybeUninit<f32>], parallelism| {
+        run(b, dst.as_mut_ptr().cast(), 0..n, parallelism);
+    };
 
     let mut out = Vec::with_capacity(batch * per_matrix);
     let slots = &mut out.spare_capacity_mut()[..batch * per_matrix];
@@ -172,17 +204,31 @@ pub(super) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     // all: the calling thread.
     if large && batch < 2 * rayon::current_num_threads() {
         for (b, dst) in slots.chunks_mut(per_matrix).enumerate() {
-            run(b, dst, gemm::Parallelism::Rayon(0));
+            if r_cs != 1 && n <= SPLIT_MAX_COLUMNS {
+                // An rhs with strided rows (a weight's transpose, in every input gradient):
+                // gemm's own threading first repacks all of it on the calling thread while the
+                // pool waits, so the columns are split here instead, each block repacked by the
+                // thread that multiplies it.
+                let dst = Columns(dst.as_mut_ptr().cast());
+                (0..n.div_ceil(SPLIT_COLUMNS))
+                    .into_par_iter()
+                    .for_each(|block| {
+                        let cols = block * SPLIT_COLUMNS..n.min((block + 1) * SPLIT_COLUMNS);
+                        run(b, dst.get(), cols, gemm::Parallelism::None);
+                    });
+            } else {
+                whole(b, dst, gemm::Parallelism::Rayon(0));
+            }
         }
     } else if batch * m * n * k < PARALLEL_GEMM_OPS {
         for (b, dst) in slots.chunks_mut(per_matrix.max(1)).enumerate() {
-            run(b, dst, gemm::Parallelism::None);
+            whole(b, dst, gemm::Parallelism::None);
         }
     } else {
         slots
             .par_chunks_mut(per_matrix.max(1))
             .enumerate()
-            .for_each(|(b, dst)| run(b, dst, gemm::Parallelism::None));
+            .for_each(|(b, dst)| whole(b, dst, gemm::Parallelism::None));
     }
     // SAFETY: every matrix of the output was written above.
     unsafe { out.set_len(batch * per_matrix) };
@@ -478,24 +524,20 @@ pub(super) fn masked_softmax(scores: &FlexTensor, visible: &FlexTensor, scale: f
         for (i, (row_out, row)) in rows.enumerate() {
             let m = mask_row(start / k_len + i, rows_per_batch, q_len) * k_len;
             let seen = &seen[m..m + k_len];
-            let score = |j: usize| {
-                if seen[j] != 0 {
-                    scale * row[j]
-                } else {
-                    MASKED_SCORE
-                }
-            };
-            let max = (0..k_len).map(score).fold(f32::NEG_INFINITY, f32::max);
-            let mut sum = 0.0f32;
-            for (j, slot) in row_out.iter_mut().enumerate() {
-                let e = exp(score(j) - max);
-                sum += e;
-                slot.write(e);
+            // The scaled scores go to the output first, so that the max, the exponentials and
+            // their sum below are separate passes the compiler vectorises.
+            for ((slot, &x), &seen) in row_out.iter_mut().zip(row).zip(seen) {
+                slot.write(if seen != 0 { scale * x } else { MASKED_SCORE });
             }
-            for slot in row_out.iter_mut() {
-                // SAFETY: written just above.
-                let e = unsafe { slot.assume_init() };
-                slot.write(e / sum);
+            // SAFETY: every slot of the row was written just above.
+            let row_out = unsafe { &mut *(row_out as *mut [MaybeUninit<f32>] as *mut [f32]) };
+            let max = lane_max(row_out);
+            for v in row_out.iter_mut() {
+                *v = exp(*v - max);
+            }
+            let inverse = (1.0 / lane_sum(row_out, |v| v)) as f32;
+            for v in row_out.iter_mut() {
+                *v *= inverse;
             }
         }
     });
@@ -550,6 +592,83 @@ pub(super) fn square_sum(x: &FlexTensor) -> FlexTensor {
         vec![partial.iter().sum::<f64>() as f32],
         Shape::from(vec![1]),
     )
+}
+
+/// Token ids as rows of a table of `rows` rows.
+fn row_indices(ids: &FlexTensor, rows: usize) -> Vec<usize> {
+    let ids = if ids.is_contiguous() {
+        ids.clone()
+    } else {
+        ids.to_contiguous()
+    };
+    let (start, len) = (ids.layout().start_offset(), ids.layout().num_elements());
+    let row = |id: i64| {
+        assert!(
+            (0..rows as i64).contains(&id),
+            "embedding: token id {id} outside the table's {rows} rows"
+        );
+        id as usize
+    };
+    match ids.dtype() {
+        DType::I64 => ids.storage::<i64>()[start..start + len]
+            .iter()
+            .map(|&id| row(id))
+            .collect(),
+        DType::I32 => ids.storage::<i32>()[start..start + len]
+            .iter()
+            .map(|&id| row(id.into()))
+            .collect(),
+        other => panic!("embedding: token ids must be i64 or i32, not {other:?}"),
+    }
+}
+
+/// Rows of `table` [rows, width] at `ids` [..] → [.., width].
+pub(super) fn embedding(table: &FlexTensor, ids: &FlexTensor) -> FlexTensor {
+    let table = dense(table);
+    let (rows, width) = (table.layout().shape()[0], table.layout().shape()[1]);
+    let (values, index) = (values(&table), row_indices(ids, rows));
+    let out = par_fill(index.len() * width, width, |start, slots| {
+        for (row_out, &id) in slots.chunks_mut(width).zip(&index[start / width.max(1)..]) {
+            for (slot, &v) in row_out
+                .iter_mut()
+                .zip(&values[id * width..(id + 1) * width])
+            {
+                slot.write(v);
+            }
+        }
+    });
+    let mut dims = ids.layout().shape().to_vec();
+    dims.push(width);
+    tensor(out, Shape::from(dims))
+}
+
+/// ∂L/∂table of [`embedding`] from ∂L/∂out [.., width]: row r sums the gradients of the tokens
+/// with id r, in token order. Each chunk of rows zeroes and fills itself, so the table's
+/// gradient is built over the pool in one pass.
+pub(super) fn embedding_backward(grad: &FlexTensor, ids: &FlexTensor, rows: usize) -> FlexTensor {
+    let grad = dense(grad);
+    let width = grad.layout().shape()[grad.layout().num_dims() - 1];
+    let (grads, index) = (values(&grad), row_indices(ids, rows));
+    // Tokens by row; the sort is stable, so within a row they stay in token order.
+    let mut by_row: Vec<usize> = (0..index.len()).collect();
+    by_row.sort_by_key(|&t| index[t]);
+    let out = par_fill(rows * width, width, |start, slots| {
+        for slot in slots.iter_mut() {
+            slot.write(0.0);
+        }
+        // SAFETY: every slot of the chunk was written just above.
+        let slots = unsafe { &mut *(slots as *mut [MaybeUninit<f32>] as *mut [f32]) };
+        let first = start / width.max(1);
+        let end = first + slots.len() / width.max(1);
+        let from = by_row.partition_point(|&t| index[t] < first);
+        for &t in by_row[from..].iter().take_while(|&&t| index[t] < end) {
+            let row = &mut slots[(index[t] - first) * width..][..width];
+            for (acc, &g) in row.iter_mut().zip(&grads[t * width..(t + 1) * width]) {
+                *acc += g;
+            }
+        }
+    });
+    tensor(out, Shape::from(vec![rows, width]))
 }
 
 /// Rotary embedding in the split-half layout: with x = [x₁, x₂] along the last axis,
@@ -612,6 +731,24 @@ fn lane_sum(row: &[f32], f: impl Fn(f32) -> f32) -> f64 {
         }
     }
     acc.iter().map(|&v| f64::from(v)).sum::<f64>() + f64::from(tail)
+}
+
+/// The largest value of `row` (−∞ when empty), over sixteen lanes so that the loop vectorises.
+fn lane_max(row: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    let blocks = row.chunks_exact(LANES);
+    let tail = blocks
+        .remainder()
+        .iter()
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    for block in blocks {
+        for lane in 0..LANES {
+            acc[lane] = acc[lane].max(block[lane]);
+        }
+    }
+    acc.into_iter().fold(tail, f32::max)
 }
 
 /// Mean and `1 / √(var + eps)` (biased variance, two-pass) of one row.

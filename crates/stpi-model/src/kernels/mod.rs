@@ -16,10 +16,10 @@ mod host;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use burn::backend::tensor::{BoolTensor, FloatTensor};
+use burn::backend::tensor::{BoolTensor, FloatTensor, IntTensor};
 use burn::backend::{Backend, DispatchDevice, Flex, backend_extension};
 use burn::nn::Linear;
-use burn::tensor::{Bool, DType, Tensor};
+use burn::tensor::{Bool, DType, Int, Tensor};
 
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
@@ -52,6 +52,8 @@ pub trait FusedOps: Backend {
         cos: FloatTensor<Self>,
         sin: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
+    /// Rows of table [vocab, width] at ids [..] → [.., width] (see [`embedding`]).
+    fn fused_embedding(table: FloatTensor<Self>, ids: IntTensor<Self>) -> FloatTensor<Self>;
 }
 
 impl FusedOps for Flex {
@@ -91,6 +93,10 @@ impl FusedOps for Flex {
         host::rope(&x, &cos, &sin, 1.0)
     }
 
+    fn fused_embedding(table: FloatTensor<Self>, ids: IntTensor<Self>) -> FloatTensor<Self> {
+        host::embedding(&table, &ids)
+    }
+
     fn fused_layer_norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -99,6 +105,19 @@ impl FusedOps for Flex {
     ) -> FloatTensor<Self> {
         host::layer_norm(&x, &weight, &bias, eps)
     }
+}
+
+/// Runs `work` on a thread of rayon's global pool, the pool the kernels split their work over,
+/// and returns its result. The binaries run their compute this way.
+///
+/// From any other thread (a binary's main thread) every parallel kernel hands its work to the
+/// pool and sleeps until the pool is done, and the serial code between two kernels runs while the
+/// pool's threads go back to sleep: at the mid benchmark preset that is about ten thousand
+/// context switches per training step (`perf stat`: 92 k → 19 k per run). From a pool thread the
+/// serial code and the kernels share the same threads, and a kernel's split is a work-stealing
+/// `join` that the calling thread takes part in.
+pub fn on_compute_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| work())
 }
 
 /// Whether the kernels are used where they apply (the default).
@@ -231,6 +250,22 @@ pub fn masked_softmax(scores: Tensor<4>, visible: Tensor<3, Bool>, scale: f64) -
     }
 }
 
+/// Rows of `table` [vocab, width] at `ids` [batch, seq] → [batch, seq, width], as
+/// `nn::Embedding`. Its backward builds the table's gradient over the pool, each row summing its
+/// tokens' gradients in token order; Flex zero-fills the whole table (a fresh 25 MB at the mid
+/// preset, faulted in page by page) and scatters into it on one thread.
+pub fn embedding(table: Tensor<2>, ids: Tensor<2, Int>) -> Tensor<3> {
+    if applies(&[&table]) && matches!(ids.dtype(), DType::I64 | DType::I32) {
+        let out = <burn::backend::Dispatch as FusedOps>::fused_embedding(
+            table.into_dispatch(),
+            ids.into_dispatch(),
+        );
+        Tensor::from_dispatch(out)
+    } else {
+        reference::embedding(table, ids)
+    }
+}
+
 /// Rotary embedding in the split-half (`rotate_half`) layout: x [batch, heads, seq, head_dim]
 /// → `x·cos + rotate_half(x)·sin` for tables [batch, 1, seq, head_dim] whose two halves are
 /// equal (each frequency appears twice, as [`crate::rope::rope_tables`] builds them). The
@@ -283,9 +318,13 @@ pub fn square_sum<const D: usize>(x: Tensor<D>) -> Tensor<1> {
 /// reference the kernels are tested against.
 pub mod reference {
     use burn::tensor::activation::{gelu, sigmoid, softmax};
-    use burn::tensor::{Bool, Tensor};
+    use burn::tensor::{Bool, Int, Tensor};
 
     use super::host::MASKED_SCORE;
+
+    pub fn embedding(table: Tensor<2>, ids: Tensor<2, Int>) -> Tensor<3> {
+        burn::tensor::module::embedding(table, ids)
+    }
 
     pub fn matmul<const D: usize>(lhs: Tensor<D>, rhs: Tensor<D>) -> Tensor<D> {
         lhs.matmul(rhs)

@@ -3,7 +3,9 @@
 
 use std::path::PathBuf;
 
+use burn::tensor::Device;
 use clap::{Parser, Subcommand};
+use stpi_model::kernels::on_compute_pool;
 use stpi_model::stpi::StPiConfig;
 use stpi_train::bench::{
     GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, step_preset, training_step,
@@ -115,6 +117,10 @@ fn main() {
             std::process::exit(2);
         }
     };
+    on_compute_pool(move || run(cli, device));
+}
+
+fn run(cli: Cli, device: Device) {
     match cli.command {
         Command::Gemma {
             width,
