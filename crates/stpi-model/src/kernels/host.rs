@@ -1,7 +1,7 @@
 //! The kernels themselves, on Flex tensors: a strided batched matmul that writes its output
 //! once, and row- or element-parallel passes, with their derivatives, for GELU, GeGLU, RMS and
-//! layer normalisation, RoPE and the masked softmax, plus Σx²; `exp` and `erf` are branch-free
-//! polynomials so that those passes vectorise.
+//! layer normalisation, RoPE, the masked softmax and the embedding lookup, plus Σx²; `exp` and
+//! `erf` are branch-free polynomials so that those passes vectorise.
 //!
 //! Every pass splits its output into fixed chunks over the rayon pool, so a result never
 //! depends on the thread count or on scheduling (bit-exact resume and data-parallel runs rely

@@ -1,7 +1,7 @@
 //! Fused CPU kernels for the ops that dominate a training step on the Flex backend: matmul,
 //! GELU / GeGLU, RMS and layer normalisation, rotary embedding, the attention softmax under its
-//! mask, and the squared norm of a gradient. Each is one pass over its data on the rayon pool
-//! with a one-step backward.
+//! mask, the token-embedding lookup, and the squared norm of a gradient. Each is one pass over
+//! its data on the rayon pool with a one-step backward.
 //!
 //! Composed from Burn ops, the same functions cost a chain of elementwise passes (six for the
 //! tanh-GELU, each kept for backward), and Flex 0.22.1 runs elementwise passes on one thread;
