@@ -48,14 +48,29 @@ impl Columns {
     }
 }
 
-/// A contiguous f32 view of `tensor`, copied only when its layout is not already dense.
-fn dense(tensor: &FlexTensor) -> FlexTensor {
-    assert_eq!(tensor.dtype(), DType::F32, "fused kernels take f32 tensors");
+/// `tensor` laid out densely, copied only when its layout is not already.
+fn contiguous(tensor: &FlexTensor) -> FlexTensor {
     if tensor.is_contiguous() {
         tensor.clone()
     } else {
         tensor.to_contiguous()
     }
+}
+
+/// A contiguous f32 view of `tensor`.
+fn dense(tensor: &FlexTensor) -> FlexTensor {
+    assert_eq!(tensor.dtype(), DType::F32, "fused kernels take f32 tensors");
+    contiguous(tensor)
+}
+
+/// `slots` as the values written into them.
+///
+/// # Safety
+/// Every slot must have been written.
+unsafe fn written(slots: &mut [MaybeUninit<f32>]) -> &mut [f32] {
+    // SAFETY: `MaybeUninit<f32>` has the layout of `f32`, and the caller guarantees that every
+    // slot is initialised.
+    unsafe { &mut *(slots as *mut [MaybeUninit<f32>] as *mut [f32]) }
 }
 
 fn values(tensor: &FlexTensor) -> &[f32] {
@@ -490,11 +505,7 @@ fn flags(mask: &FlexTensor) -> FlexTensor {
         matches!(mask.dtype(), DType::Bool(_)),
         "attention mask must be boolean"
     );
-    if mask.is_contiguous() {
-        mask.clone()
-    } else {
-        mask.to_contiguous()
-    }
+    contiguous(mask)
 }
 
 /// Row `row` of scores [batch, heads, groups·q_len, k_len] reads mask row (batch, query).
@@ -530,7 +541,7 @@ pub(super) fn masked_softmax(scores: &FlexTensor, visible: &FlexTensor, scale: f
                 slot.write(if seen != 0 { scale * x } else { MASKED_SCORE });
             }
             // SAFETY: every slot of the row was written just above.
-            let row_out = unsafe { &mut *(row_out as *mut [MaybeUninit<f32>] as *mut [f32]) };
+            let row_out = unsafe { written(row_out) };
             let max = lane_max(row_out);
             for v in row_out.iter_mut() {
                 *v = exp(*v - max);
@@ -596,11 +607,7 @@ pub(super) fn square_sum(x: &FlexTensor) -> FlexTensor {
 
 /// Token ids as rows of a table of `rows` rows.
 fn row_indices(ids: &FlexTensor, rows: usize) -> Vec<usize> {
-    let ids = if ids.is_contiguous() {
-        ids.clone()
-    } else {
-        ids.to_contiguous()
-    };
+    let ids = contiguous(ids);
     let (start, len) = (ids.layout().start_offset(), ids.layout().num_elements());
     let row = |id: i64| {
         assert!(
@@ -653,11 +660,9 @@ pub(super) fn embedding_backward(grad: &FlexTensor, ids: &FlexTensor, rows: usiz
     let mut by_row: Vec<usize> = (0..index.len()).collect();
     by_row.sort_by_key(|&t| index[t]);
     let out = par_fill(rows * width, width, |start, slots| {
-        for slot in slots.iter_mut() {
-            slot.write(0.0);
-        }
+        slots.fill(MaybeUninit::new(0.0));
         // SAFETY: every slot of the chunk was written just above.
-        let slots = unsafe { &mut *(slots as *mut [MaybeUninit<f32>] as *mut [f32]) };
+        let slots = unsafe { written(slots) };
         let first = start / width.max(1);
         let end = first + slots.len() / width.max(1);
         let from = by_row.partition_point(|&t| index[t] < first);
