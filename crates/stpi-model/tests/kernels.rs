@@ -98,6 +98,27 @@ fn matmul_matches_burn_for_batched_and_strided_operands() {
         |t: Vec<Tensor<4>>| reference::matmul(t[0].clone(), t[1].clone().swap_dims(2, 3));
     assert_agree("matmul q·kᵀ", fused, composed, &[q, k], 1e-5);
 
+    // A transposed left operand (a weight gradient's xᵀ) whose own gradient is computed in its
+    // layout, on one matrix and on a batch.
+    let x = random([33, 40], &d);
+    let y = random([33, 29], &d);
+    assert_agree(
+        "matmul xᵀ·y",
+        |t| kernels::matmul(t[0].clone().transpose(), t[1].clone()),
+        |t| reference::matmul(t[0].clone().transpose(), t[1].clone()),
+        &[x, y],
+        1e-5,
+    );
+    let x = random([3, 33, 40], &d);
+    let y = random([3, 33, 29], &d);
+    assert_agree(
+        "matmul batched xᵀ·y",
+        |t| kernels::matmul(t[0].clone().swap_dims(1, 2), t[1].clone()),
+        |t| reference::matmul(t[0].clone().swap_dims(1, 2), t[1].clone()),
+        &[x, y],
+        1e-5,
+    );
+
     // Many matrices, each too small to thread: one pool task per matrix.
     let a = random([16, 64, 64], &d);
     let b = random([16, 64, 128], &d);
@@ -138,12 +159,15 @@ fn matmul_is_bit_identical_on_any_number_of_threads() {
     let d = Device::flex();
     let x = Tensor::<2>::random([300, 256], Distribution::Normal(0.0, 1.0), &d);
     let w = Tensor::<2>::random([200, 256], Distribution::Normal(0.0, 1.0), &d);
-    // x · Wᵀ is split into column blocks by the kernel, x · W threaded by gemm.
+    let pair = Tensor::<3>::random([2, 300, 256], Distribution::Normal(0.0, 1.0), &d);
+    // x · Wᵀ is split into column blocks by the kernel, x · W threaded by gemm; a pair of
+    // matrices runs one per thread on two threads and is threaded by gemm on three.
     let products = || {
         kernels::on_compute_pool(|| {
             [
                 kernels::matmul(x.clone(), w.clone().transpose()).into_data(),
                 kernels::matmul(x.clone(), w.clone().transpose().reshape([256, 200])).into_data(),
+                kernels::matmul(pair.clone(), pair.clone().swap_dims(1, 2)).into_data(),
             ]
         })
     };

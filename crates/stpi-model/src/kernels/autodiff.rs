@@ -20,12 +20,26 @@ fn transposed(tensor: FlexTensor) -> FlexTensor {
     tensor.transpose(rank - 2, rank - 1)
 }
 
+/// `a · b`, laid out like the operand whose gradient it is: when that operand is a transposed
+/// view (the tied LM head's embedding table, attention's kᵀ), the product is computed as
+/// (bᵀ · aᵀ)ᵀ, so the gradient comes back dense in the layout of the tensor that was transposed
+/// and neither the transpose's backward nor the sum into that tensor's gradient makes a
+/// strided pass (one over the 8192 × 768 table cost 1 % of a mid-size step).
+fn product_like(a: FlexTensor, b: FlexTensor, operand_transposed: bool) -> FlexTensor {
+    if operand_transposed {
+        transposed(host::matmul(&transposed(b), &transposed(a)))
+    } else {
+        host::matmul(&a, &b)
+    }
+}
+
 #[derive(Debug)]
 struct Matmul;
 
 impl Backward<Flex, 2> for Matmul {
-    /// The operands, each kept only when the other one needs a gradient.
-    type State = (Option<NodeId>, Option<NodeId>);
+    /// The operands, each kept only when the other one needs a gradient, and whether each is a
+    /// transposed view.
+    type State = (Option<NodeId>, Option<NodeId>, [bool; 2]);
 
     fn backward(
         self,
@@ -33,15 +47,21 @@ impl Backward<Flex, 2> for Matmul {
         grads: &mut Gradients,
         checkpointer: &mut Checkpointer,
     ) {
-        let (lhs, rhs) = ops.state;
+        let (lhs, rhs, [lhs_transposed, rhs_transposed]) = ops.state;
         let lhs: Option<FlexTensor> = lhs.map(|id| checkpointer.retrieve_node_output(id));
         let rhs: Option<FlexTensor> = rhs.map(|id| checkpointer.retrieve_node_output(id));
         binary::<Flex, _, _>(
             ops.parents,
             ops.node,
             grads,
-            |grad| host::matmul(&grad, &transposed(rhs.expect("kept for the lhs gradient"))),
-            |grad| host::matmul(&transposed(lhs.expect("kept for the rhs gradient")), &grad),
+            |grad| {
+                let rhs = rhs.expect("kept for the lhs gradient");
+                product_like(grad, transposed(rhs), lhs_transposed)
+            },
+            |grad| {
+                let lhs = lhs.expect("kept for the rhs gradient");
+                product_like(transposed(lhs), grad, rhs_transposed)
+            },
         );
     }
 }
@@ -194,8 +214,12 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             OpsKind::Tracked(mut prep) => {
                 let lhs_state = rhs_tracked.then(|| prep.checkpoint(&lhs));
                 let rhs_state = lhs_tracked.then(|| prep.checkpoint(&rhs));
+                let layouts = [
+                    host::is_transposed(lhs.primitive()),
+                    host::is_transposed(rhs.primitive()),
+                ];
                 let output = host::matmul(lhs.primitive(), rhs.primitive());
-                prep.finish((lhs_state, rhs_state), output)
+                prep.finish((lhs_state, rhs_state, layouts), output)
             }
             OpsKind::UnTracked(prep) => prep.finish(host::matmul(lhs.primitive(), rhs.primitive())),
         }

@@ -131,6 +131,19 @@ fn par_fill2(
     (a, b)
 }
 
+/// Whether the last two axes of `tensor` are a transposed view of a dense matrix: its columns,
+/// not its rows, are contiguous.
+pub(super) fn is_transposed(tensor: &FlexTensor) -> bool {
+    let layout = tensor.layout();
+    let rank = layout.num_dims();
+    let (shape, strides) = (layout.shape(), layout.strides());
+    rank >= 2
+        && shape[rank - 2] > 1
+        && shape[rank - 1] > 1
+        && strides[rank - 2] == 1
+        && strides[rank - 1] != 1
+}
+
 /// `lhs · rhs` over matching batch dimensions: lhs [..., m, k], rhs [..., k, n] → [..., m, n].
 /// Any strides are read in place, so a transposed operand (`swap_dims` of the last two axes,
 /// as every backward product takes) costs no copy.
@@ -215,9 +228,14 @@ pub(super) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     let mut out = Vec::with_capacity(batch * per_matrix);
     let slots = &mut out.spare_capacity_mut()[..batch * per_matrix];
     let large = m * n * k >= PARALLEL_GEMM_OPS;
-    // Few large matrices: gemm threads each one; many: one thread per matrix; little work in
-    // all: the calling thread.
-    if large && batch < 2 * rayon::current_num_threads() {
+    let threads = rayon::current_num_threads();
+    // As many matrices as threads, or a multiple (attention's per-sample products): one thread
+    // per matrix, none split, since gemm's two threads on one of the mid-size step's
+    // 338 × 2704 × 64 attention products ran at only 1.4× one thread's rate.
+    let one_per_thread = batch >= 2 * threads || batch.is_multiple_of(threads);
+    // Fewer large matrices than that: gemm threads each one; little work in all: the calling
+    // thread.
+    if large && !one_per_thread {
         for (b, dst) in slots.chunks_mut(per_matrix).enumerate() {
             if r_cs != 1 && n <= SPLIT_MAX_COLUMNS {
                 // An rhs with strided rows (a weight's transpose, in every input gradient):
