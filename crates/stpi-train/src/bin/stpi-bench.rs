@@ -77,7 +77,8 @@ enum Command {
         preset: String,
         #[arg(long, default_value_t = 2)]
         batch: usize,
-        /// Untimed steps before measuring.
+        /// Untimed steps before measuring. A fresh process needs about five at `--preset mid`
+        /// to reach its steady rate (the allocator's first-touch page faults).
         #[arg(long, default_value_t = 2)]
         warmup: usize,
         /// Timed steps; medians are reported.
