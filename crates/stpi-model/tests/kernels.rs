@@ -185,6 +185,33 @@ fn matmul_is_bit_identical_on_any_number_of_threads() {
 }
 
 #[test]
+fn the_compute_pool_passes_a_panic_on_instead_of_waiting_for_its_helpers() {
+    // The pool's other threads poll for work until the work ends; were a panic to skip telling
+    // them, the scope would wait for them for ever.
+    let (sender, receiver) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .expect("a thread pool");
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.install(|| {
+                kernels::on_compute_pool(|| {
+                    let x = Tensor::<2>::random([300, 256], Distribution::Default, &Device::flex());
+                    let product = kernels::matmul(x.clone(), x.transpose());
+                    panic!("the work fails after {:?}", product.dims())
+                })
+            })
+        }));
+        sender.send(outcome.is_err()).ok();
+    });
+    let panicked = receiver
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("on_compute_pool returns from a panicking work");
+    assert!(panicked, "the work's panic reaches the caller");
+}
+
+#[test]
 fn embedding_matches_burn_with_repeated_and_unused_ids() {
     // Ids 3 and 9 repeat, so their rows sum several gradients; most of the 40 rows are unused
     // and the 40 × 500 gradient spans several chunks of the pass.

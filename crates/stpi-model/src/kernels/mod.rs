@@ -13,6 +13,9 @@
 
 mod autodiff;
 mod host;
+mod pool;
+
+pub use pool::on_compute_pool;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -105,19 +108,6 @@ impl FusedOps for Flex {
     ) -> FloatTensor<Self> {
         host::layer_norm(&x, &weight, &bias, eps)
     }
-}
-
-/// Runs `work` on a thread of rayon's global pool, the pool the kernels split their work over,
-/// and returns its result. The binaries run their compute this way.
-///
-/// From any other thread (a binary's main thread) every parallel kernel hands its work to the
-/// pool and sleeps until the pool is done, and the serial code between two kernels runs while the
-/// pool's threads go back to sleep: at the mid benchmark preset that is about ten thousand
-/// context switches per training step (`perf stat`: 92 k → 19 k per run). From a pool thread the
-/// serial code and the kernels share the same threads, and a kernel's split is a work-stealing
-/// `join` that the calling thread takes part in.
-pub fn on_compute_pool<R: Send>(work: impl FnOnce() -> R + Send) -> R {
-    rayon::scope(|_| work())
 }
 
 /// Whether the kernels are used where they apply (the default).
