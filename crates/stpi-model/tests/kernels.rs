@@ -160,14 +160,23 @@ fn matmul_is_bit_identical_on_any_number_of_threads() {
     let x = Tensor::<2>::random([300, 256], Distribution::Normal(0.0, 1.0), &d);
     let w = Tensor::<2>::random([200, 256], Distribution::Normal(0.0, 1.0), &d);
     let pair = Tensor::<3>::random([2, 300, 256], Distribution::Normal(0.0, 1.0), &d);
+    let (rows, weight) = (
+        Tensor::<2>::random([2, 1152], Distribution::Normal(0.0, 1.0), &d),
+        Tensor::<2>::random([384, 1152], Distribution::Normal(0.0, 1.0), &d),
+    );
     // x · Wᵀ is split into column blocks by the kernel, x · W threaded by gemm; a pair of
-    // matrices runs one per thread on two threads and is threaded by gemm on three.
+    // matrices runs one per thread on two threads and is threaded by gemm on three. On two
+    // rows gemm sums a 64-column block's 1152 products in other depth blocks than all 384
+    // columns', so that product is right only if it is split into the same blocks on one
+    // thread as on several.
     let products = || {
         kernels::on_compute_pool(|| {
             [
                 kernels::matmul(x.clone(), w.clone().transpose()).into_data(),
                 kernels::matmul(x.clone(), w.clone().transpose().reshape([256, 200])).into_data(),
                 kernels::matmul(pair.clone(), pair.clone().swap_dims(1, 2)).into_data(),
+                kernels::matmul(pair.clone().swap_dims(1, 2), pair.clone()).into_data(),
+                kernels::matmul(rows.clone(), weight.clone().transpose()).into_data(),
             ]
         })
     };

@@ -20,8 +20,11 @@ use rayon::prelude::*;
 /// nothing next to the work, small enough to spread a [676, 3072] activation over the pool.
 const CHUNK: usize = 1 << 14;
 
-/// Below this many multiply-adds a matrix runs on one thread (as Flex's own threshold).
-const PARALLEL_GEMM_OPS: usize = 192 * 192 * 192;
+/// Below this many multiply-adds a matrix runs on one thread (about 50 µs of gemm at the
+/// step's small shapes). With the pool's threads kept awake (`on_compute_pool`) splitting pays
+/// well below Flex's own threshold, 192³, which left the adaRMS conditioning's 2 × 1152 · Wᵀ and
+/// the expert's 32-row products on one thread: 55–57 ms per mid step, against 32 ms split.
+const PARALLEL_GEMM_OPS: usize = 96 * 96 * 96;
 
 /// Output columns per task when [`matmul`] splits a product with a transposed rhs itself: one
 /// AVX-512 microkernel panel (64 rows of gemm's transposed problem), and a fixed width so that
@@ -228,40 +231,46 @@ pub(super) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     let mut out = Vec::with_capacity(batch * per_matrix);
     let slots = &mut out.spare_capacity_mut()[..batch * per_matrix];
     let large = m * n * k >= PARALLEL_GEMM_OPS;
-    let threads = rayon::current_num_threads();
+    // An rhs with strided rows (a weight's transpose, in every input gradient): gemm's own
+    // threading first repacks all of it on the calling thread while the pool waits, so the
+    // columns are split here instead, each block repacked by the thread that multiplies it.
+    // Decided by the shape alone, never the thread count: on at most 64 rows gemm sums a
+    // block's products in other depth blocks than a whole matrix's, so a product split on some
+    // thread counts and not on others would differ in its last bits.
+    let split = large && r_cs != 1 && n <= SPLIT_MAX_COLUMNS;
     // As many matrices as threads, or a multiple (attention's per-sample products): one thread
-    // per matrix, none split, since gemm's two threads on one of the mid-size step's
-    // 338 × 2704 × 64 attention products ran at only 1.4× one thread's rate.
+    // per matrix, since gemm's two threads on one of the mid-size step's 338 × 2704 × 64
+    // attention products ran at only 1.4× one thread's rate.
+    let threads = rayon::current_num_threads();
     let one_per_thread = batch >= 2 * threads || batch.is_multiple_of(threads);
-    // Fewer large matrices than that: gemm threads each one; little work in all: the calling
-    // thread.
-    if large && !one_per_thread {
-        for (b, dst) in slots.chunks_mut(per_matrix).enumerate() {
-            if r_cs != 1 && n <= SPLIT_MAX_COLUMNS {
-                // An rhs with strided rows (a weight's transpose, in every input gradient):
-                // gemm's own threading first repacks all of it on the calling thread while the
-                // pool waits, so the columns are split here instead, each block repacked by the
-                // thread that multiplies it.
-                let dst = Columns(dst.as_mut_ptr().cast());
-                (0..n.div_ceil(SPLIT_COLUMNS))
-                    .into_par_iter()
-                    .for_each(|block| {
-                        let cols = block * SPLIT_COLUMNS..n.min((block + 1) * SPLIT_COLUMNS);
-                        run(b, dst.get(), cols, gemm::Parallelism::None);
-                    });
-            } else {
-                whole(b, dst, gemm::Parallelism::Rayon(0));
-            }
-        }
-    } else if batch * m * n * k < PARALLEL_GEMM_OPS {
+    if batch * m * n * k < PARALLEL_GEMM_OPS {
         for (b, dst) in slots.chunks_mut(per_matrix.max(1)).enumerate() {
             whole(b, dst, gemm::Parallelism::None);
         }
-    } else {
+    } else if split {
+        let blocks = n.div_ceil(SPLIT_COLUMNS);
+        let dst = Columns(slots.as_mut_ptr().cast());
+        (0..batch * blocks).into_par_iter().for_each(|task| {
+            let (b, block) = (task / blocks, task % blocks);
+            let cols = block * SPLIT_COLUMNS..n.min((block + 1) * SPLIT_COLUMNS);
+            // SAFETY: matrix `b` of the output starts `b` matrices into it.
+            run(
+                b,
+                unsafe { dst.get().add(b * per_matrix) },
+                cols,
+                gemm::Parallelism::None,
+            );
+        });
+    } else if !large || one_per_thread {
         slots
             .par_chunks_mut(per_matrix.max(1))
             .enumerate()
             .for_each(|(b, dst)| whole(b, dst, gemm::Parallelism::None));
+    } else {
+        // Fewer large matrices than threads: gemm threads each one.
+        for (b, dst) in slots.chunks_mut(per_matrix).enumerate() {
+            whole(b, dst, gemm::Parallelism::Rayon(0));
+        }
     }
     // SAFETY: every matrix of the output was written above.
     unsafe { out.set_len(batch * per_matrix) };
