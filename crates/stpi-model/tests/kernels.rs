@@ -164,8 +164,9 @@ fn matmul_is_bit_identical_on_any_number_of_threads() {
         Tensor::<2>::random([2, 1152], Distribution::Normal(0.0, 1.0), &d),
         Tensor::<2>::random([384, 1152], Distribution::Normal(0.0, 1.0), &d),
     );
-    // x · Wᵀ is split into column blocks by the kernel, x · W threaded by gemm; a pair of
-    // matrices runs one per thread on two threads and is threaded by gemm on three. On two
+    // x · Wᵀ and the pair times its transpose are split into column blocks by the kernel, x · W
+    // is threaded by gemm; the transposed pair times the pair runs one matrix per thread on two
+    // threads and is threaded by gemm on three. On two
     // rows gemm sums a 64-column block's 1152 products in other depth blocks than all 384
     // columns', so that product is right only if it is split into the same blocks on one
     // thread as on several.
