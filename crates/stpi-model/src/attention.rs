@@ -6,11 +6,8 @@
 //! get the most negative finite f32 instead, as openpi and HF do: such a row degrades to a
 //! uniform average that the losses then ignore.
 
-use burn::tensor::module::attention;
-use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
-
-use crate::kernels::{self, masked_softmax, matmul};
+use stpi_kernels::{attention, masked_softmax, matmul};
 
 /// Attention of `q` over `k`/`v` where several query heads share one key/value head.
 ///
@@ -74,26 +71,7 @@ pub(crate) fn self_attention(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, heads: us
     let head_dim = width / heads;
     let scale = (head_dim as f64).powf(-0.5);
     let split = |t: Tensor<3>| t.reshape([batch, seq, heads, head_dim]).swap_dims(1, 2); // [b, h, s, d]
-    let attended = if kernels::apply_to(&q) {
-        // Burn's attention op runs composed under autodiff; the fused kernels do not.
-        let everything = Tensor::<3, Bool>::from_data(
-            TensorData::new(vec![true; batch * seq * seq], [batch, seq, seq]),
-            &q.device(),
-        );
-        let probs = kernels::masked_softmax(
-            matmul(split(q), split(k).swap_dims(2, 3)),
-            everything,
-            scale,
-        );
-        matmul(probs, split(v))
-    } else {
-        let options = AttentionModuleOptions {
-            scale: Some(scale),
-            ..Default::default()
-        };
-        attention(split(q), split(k), split(v), None, None, options)
-    };
-    attended
+    attention(split(q), split(k), split(v), scale)
         .swap_dims(1, 2) // [b, s, h, d]
         .reshape([batch, seq, width])
 }

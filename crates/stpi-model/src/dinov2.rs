@@ -11,12 +11,12 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use stpi_kernels::{gelu_erf, linear};
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::interpolate::bicubic_antialiased;
-use crate::kernels::{gelu_erf, linear};
 use crate::layer_norm::LayerNorm;
 use crate::siglip::check_vit_sizes;
 

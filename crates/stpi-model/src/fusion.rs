@@ -5,8 +5,7 @@ use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
-
-use crate::kernels::linear;
+use stpi_kernels::linear;
 
 /// Which observations the prefix carries (the paper's observation ablation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -8,9 +8,9 @@ use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
+use stpi_kernels::{embedding, gelu_glu, linear, matmul};
 
 use crate::error::ModelError;
-use crate::kernels::{embedding, gelu_glu, linear, matmul};
 use crate::mixture::{ExpertTokens, joint_forward};
 use crate::rms_norm::RmsNorm;
 use crate::rope::RopeTables;

@@ -5,8 +5,8 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use stpi_kernels::{gelu_erf, linear};
 
-use crate::kernels::{gelu_erf, linear};
 use crate::layer_norm::LayerNorm;
 
 /// PyTorch's `nn.LayerNorm` default: the heads are new and have no checkpoint to take one from.

@@ -30,7 +30,7 @@ impl LayerNorm {
         // Statistics in f32 whatever the activation dtype, as PyTorch's kernels accumulate:
         // the variance over 1024+ channels is too coarse in bf16.
         let dtype = x.dtype();
-        let y = crate::kernels::layer_norm(
+        let y = stpi_kernels::layer_norm(
             x.cast(FloatDType::F32),
             self.weight.val().cast(FloatDType::F32),
             self.bias.val().cast(FloatDType::F32),

@@ -15,7 +15,6 @@ pub mod heads;
 pub mod hf_config;
 pub mod import;
 pub mod interpolate;
-pub mod kernels;
 pub mod layer_norm;
 pub mod lora;
 pub mod mixture;

@@ -11,10 +11,10 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::silu;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use stpi_kernels::linear;
 
 use crate::error::ModelError;
 use crate::gemma::{Gemma, GemmaConfig};
-use crate::kernels::linear;
 use crate::mixture::check_compatible;
 use crate::paligemma::{PaliGemma, PaliGemmaConfig};
 

@@ -3,8 +3,7 @@
 use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, FloatDType, Tensor};
-
-use crate::kernels::{linear, rms_normalize};
+use stpi_kernels::{linear, rms_normalize};
 
 /// One norm type serves both experts so that a decoder layer is the same module whether it
 /// belongs to the VLM or to the action expert; only which half is present differs.

@@ -36,6 +36,6 @@ impl RopeTables {
 
     /// x: [batch, heads, seq, head_dim] → same shape, rotated.
     pub fn apply(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::kernels::rope(x, self.cos.clone(), self.sin.clone())
+        stpi_kernels::rope(x, self.cos.clone(), self.sin.clone())
     }
 }

@@ -10,11 +10,11 @@ use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use stpi_kernels::{gelu_tanh, linear};
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
-use crate::kernels::{gelu_tanh, linear};
 use crate::layer_norm::LayerNorm;
 
 /// Sizes of a SigLIP vision tower.

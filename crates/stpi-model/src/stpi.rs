@@ -6,6 +6,7 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
+use stpi_kernels::linear;
 
 use crate::dinov2::{Dinov2, Dinov2Config};
 use crate::dual_generator::{Generators, fuse};
@@ -14,7 +15,6 @@ use crate::fusion::{Fusion, FusionConfig, Observation, history_pool};
 use crate::gemma::{Gemma, GemmaConfig};
 use crate::geometry_adapter::{GeometryAdapter, GeometryAdapterConfig};
 use crate::heads::{RegressionHead, RegressionHeadConfig};
-use crate::kernels::linear;
 use crate::mixture::{ExpertTokens, KvCache, check_compatible, joint_forward};
 use crate::pi05::ActionIo;
 use crate::prompts::{Attention, PromptMask, Prompts, SequenceLayout, Validity};

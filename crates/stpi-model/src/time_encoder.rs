@@ -7,9 +7,9 @@ use burn::module::{Initializer, Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
+use stpi_kernels::{gelu_erf, linear};
 
 use crate::error::ModelError;
-use crate::kernels::{gelu_erf, linear};
 
 /// Sizes of φ(t). Every field may be omitted from a config file and takes the paper's value.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -228,7 +228,7 @@ struct SquareSums<'a> {
 impl ModuleVisitor for SquareSums<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(grad) = self.grads.get::<D>(param.id) {
-            self.sums.push(stpi_model::kernels::square_sum(grad));
+            self.sums.push(stpi_kernels::square_sum(grad));
         }
     }
 }

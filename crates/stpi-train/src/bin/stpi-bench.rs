@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
-use stpi_model::kernels::on_compute_pool;
+use stpi_kernels::on_compute_pool;
 use stpi_model::stpi::StPiConfig;
 use stpi_train::bench::{
     GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, step_preset, training_step,
@@ -110,7 +110,7 @@ enum Command {
 fn main() {
     stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
-    stpi_model::kernels::set_enabled(!cli.composed_ops);
+    stpi_kernels::set_enabled(!cli.composed_ops);
     let device = match cli.device.device() {
         Ok(device) => device,
         Err(message) => {

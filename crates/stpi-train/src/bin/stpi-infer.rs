@@ -90,7 +90,7 @@ struct Cli {
 fn main() -> ExitCode {
     stpi_train::allocator::keep_freed_memory();
     let cli = Cli::parse();
-    match stpi_model::kernels::on_compute_pool(|| run(cli)) {
+    match stpi_kernels::on_compute_pool(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
             eprintln!("error: {message}");

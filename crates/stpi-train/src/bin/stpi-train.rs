@@ -98,7 +98,7 @@ fn main() -> ExitCode {
         restart: cli.restart,
     };
     let interrupt = install_interrupt();
-    match stpi_model::kernels::on_compute_pool(|| train(&options, &interrupt)) {
+    match stpi_kernels::on_compute_pool(|| train(&options, &interrupt)) {
         Ok(Outcome::Finished(dir)) => {
             println!("done: {}", dir.display());
             ExitCode::SUCCESS

@@ -11,8 +11,8 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::{BoolTensor, FloatTensor, IntTensor};
 
-use super::FusedOps;
-use super::host;
+use crate::extension::FusedOps;
+use crate::host;
 
 /// The last two axes swapped, as a layout change only.
 fn transposed(tensor: FlexTensor) -> FlexTensor {

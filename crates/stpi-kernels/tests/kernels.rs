@@ -3,8 +3,8 @@
 
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::{Device, Distribution, Int, Tensor};
-use stpi_model::kernels::{self, reference};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use stpi_kernels::{self as kernels, reference};
 
 fn device() -> Device {
     Device::flex().autodiff()
@@ -379,7 +379,7 @@ fn parameters_reach_the_kernels_through_param_values() {
 
 #[test]
 fn masked_softmax_matches_mask_fill_and_softmax() {
-    use burn::tensor::{Bool, TensorData};
+    use burn::tensor::Bool;
     let d = device();
     let (batch, heads, groups, q_len, k_len) = (2, 2, 3, 5, 7);
     let scores = random([batch, heads, groups * q_len, k_len], &d);
@@ -424,14 +424,38 @@ fn square_sum_matches_the_composed_sum() {
     assert!((ours - theirs).abs() <= 1e-5 * theirs, "{ours} vs {theirs}");
 }
 
+/// Split-half cos/sin tables [batch, 1, seq, head_dim] at positions 0..batch·seq, each
+/// frequency θ^(−2i/head_dim) appearing in both halves, as HF Gemma builds them.
+fn rope_tables(
+    batch: usize,
+    seq: usize,
+    head_dim: usize,
+    device: &Device,
+) -> (Tensor<4>, Tensor<4>) {
+    let half = head_dim / 2;
+    let angles: Vec<f32> = (0..batch * seq)
+        .flat_map(|position| {
+            (0..head_dim).map(move |j| {
+                let frequency = 10_000f64.powf(-2.0 * (j % half) as f64 / head_dim as f64);
+                (position as f64 * frequency) as f32
+            })
+        })
+        .collect();
+    let table = |f: fn(f32) -> f32| {
+        let values: Vec<f32> = angles.iter().map(|&a| f(a)).collect();
+        Tensor::<4>::from_data(
+            TensorData::new(values, [batch, 1, seq, head_dim]),
+            device,
+        )
+    };
+    (table(f32::cos), table(f32::sin))
+}
+
 #[test]
 fn rope_matches_the_composed_rotation_on_a_transposed_view() {
-    use burn::tensor::Int;
     let d = device();
     let (batch, seq, heads, head_dim) = (2, 11, 3, 16);
-    let positions = Tensor::<1, Int>::arange(0..(batch * seq) as i64, &d).reshape([batch, seq]);
-    let tables = stpi_model::rope::rope_tables(positions, head_dim, 10_000.0);
-    let (cos, sin) = tables.parts();
+    let (cos, sin) = rope_tables(batch, seq, head_dim, &d);
     // Heads as the decoder makes them: a projection [b, s, h·d] viewed as [b, h, s, d].
     let x = random([batch, seq, heads * head_dim], &d);
     let heads_of = move |t: Tensor<3>| t.reshape([batch, seq, heads, head_dim]).swap_dims(1, 2);
@@ -469,6 +493,34 @@ fn layer_norm_matches_burns_layer_norm() {
         run(kernels::layer_norm::<2>),
         run(reference::layer_norm::<2>),
         &inputs,
+        1e-5,
+    );
+}
+
+#[test]
+#[should_panic(expected = "head width 5 is odd")]
+fn rope_refuses_an_odd_head_width() {
+    // The split-half rotation pairs two values with two and would leave each row's fifth slot
+    // unwritten (uninitialised memory in the output).
+    let d = Device::flex();
+    let (cos, sin) = rope_tables(1, 3, 5, &d);
+    let x = Tensor::<4>::random([1, 2, 3, 5], Distribution::Default, &d);
+    kernels::rope(x, cos, sin);
+}
+
+#[test]
+fn attention_matches_burns_attention_op() {
+    let d = device();
+    let (q, k, v) = (
+        random([2, 3, 17, 16], &d),
+        random([2, 3, 17, 16], &d),
+        random([2, 3, 17, 16], &d),
+    );
+    assert_agree(
+        "attention",
+        |t| kernels::attention(t[0].clone(), t[1].clone(), t[2].clone(), 0.25),
+        |t| reference::attention(t[0].clone(), t[1].clone(), t[2].clone(), 0.25),
+        &[q, k, v],
         1e-5,
     );
 }
