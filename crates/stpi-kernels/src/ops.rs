@@ -38,10 +38,7 @@ fn applies<const D: usize>(tensors: &[&Tensor<D>]) -> bool {
 /// `lhs · rhs` for lhs [..., m, k] and rhs [..., k, n] with the same leading dimensions.
 pub fn matmul<const D: usize>(lhs: Tensor<D>, rhs: Tensor<D>) -> Tensor<D> {
     if applies(&[&lhs, &rhs]) {
-        let out = <Dispatch as FusedOps>::fused_matmul(
-            lhs.into_dispatch(),
-            rhs.into_dispatch(),
-        );
+        let out = <Dispatch as FusedOps>::fused_matmul(lhs.into_dispatch(), rhs.into_dispatch());
         Tensor::from_dispatch(out)
     } else {
         reference::matmul(lhs, rhs)
@@ -76,10 +73,7 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 /// tanh-GELU (HF `gelu_pytorch_tanh`).
 pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     if applies(&[&x]) {
-        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(
-            x.into_dispatch(),
-            false,
-        ))
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(x.into_dispatch(), false))
     } else {
         reference::gelu_tanh(x)
     }
@@ -88,10 +82,7 @@ pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 /// Exact (erf) GELU (HF `gelu`).
 pub fn gelu_erf<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     if applies(&[&x]) {
-        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(
-            x.into_dispatch(),
-            true,
-        ))
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(x.into_dispatch(), true))
     } else {
         reference::gelu_erf(x)
     }
@@ -100,10 +91,7 @@ pub fn gelu_erf<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 /// GeGLU with tanh-GELU: `gelu_tanh(gate) · up`.
 pub fn gelu_glu<const D: usize>(gate: Tensor<D>, up: Tensor<D>) -> Tensor<D> {
     if applies(&[&gate, &up]) {
-        let out = <Dispatch as FusedOps>::fused_gelu_glu(
-            gate.into_dispatch(),
-            up.into_dispatch(),
-        );
+        let out = <Dispatch as FusedOps>::fused_gelu_glu(gate.into_dispatch(), up.into_dispatch());
         Tensor::from_dispatch(out)
     } else {
         reference::gelu_glu(gate, up)
@@ -147,10 +135,8 @@ pub fn masked_softmax(scores: Tensor<4>, visible: Tensor<3, Bool>, scale: f64) -
 /// preset, faulted in page by page) and scatters into it on one thread.
 pub fn embedding(table: Tensor<2>, ids: Tensor<2, Int>) -> Tensor<3> {
     if applies(&[&table]) && matches!(ids.dtype(), DType::I64 | DType::I32) {
-        let out = <Dispatch as FusedOps>::fused_embedding(
-            table.into_dispatch(),
-            ids.into_dispatch(),
-        );
+        let out =
+            <Dispatch as FusedOps>::fused_embedding(table.into_dispatch(), ids.into_dispatch());
         Tensor::from_dispatch(out)
     } else {
         reference::embedding(table, ids)
@@ -215,11 +201,8 @@ pub fn layer_norm<const D: usize>(
 /// Σ x² of a tensor outside autodiff (a gradient), as a one-element tensor.
 pub fn square_sum<const D: usize>(x: Tensor<D>) -> Tensor<1> {
     if applies(&[&x]) && !x.device().is_autodiff() {
-        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_square_sum(
-            x.into_dispatch(),
-        ))
+        Tensor::from_dispatch(<Dispatch as FusedOps>::fused_square_sum(x.into_dispatch()))
     } else {
         x.square().sum()
     }
 }
-

@@ -443,10 +443,7 @@ fn rope_tables(
         .collect();
     let table = |f: fn(f32) -> f32| {
         let values: Vec<f32> = angles.iter().map(|&a| f(a)).collect();
-        Tensor::<4>::from_data(
-            TensorData::new(values, [batch, 1, seq, head_dim]),
-            device,
-        )
+        Tensor::<4>::from_data(TensorData::new(values, [batch, 1, seq, head_dim]), device)
     };
     (table(f32::cos), table(f32::sin))
 }

@@ -79,7 +79,11 @@ fn map_gelu_slope(
 ) -> FlexTensor {
     let (x, grad) = (dense(x), dense(grad));
     let (xs, gs) = (values(&x), values(&grad));
-    assert_eq!(xs.len(), gs.len(), "GELU backward: gradient and input differ in size");
+    assert_eq!(
+        xs.len(),
+        gs.len(),
+        "GELU backward: gradient and input differ in size"
+    );
     let fill = |start: usize, slots: &mut [MaybeUninit<f32>]| {
         for ((slot, &v), &g) in slots.iter_mut().zip(&xs[start..]).zip(&gs[start..]) {
             slot.write(g * f(v).1);

@@ -176,6 +176,11 @@ mod tests {
     #[should_panic(expected = "softmax backward: gradient and output differ in size")]
     fn softmax_backward_refuses_a_short_gradient() {
         let visible = FlexTensor::from_data(TensorData::from([[[true; 4]; 2]]));
-        super::masked_softmax_backward(&filled(&[1, 1, 2, 4]), &visible, &filled(&[1, 1, 1, 4]), 1.0);
+        super::masked_softmax_backward(
+            &filled(&[1, 1, 2, 4]),
+            &visible,
+            &filled(&[1, 1, 1, 4]),
+            1.0,
+        );
     }
 }

@@ -41,7 +41,11 @@ pub(crate) fn rms_normalize_backward(x: &FlexTensor, grad: &FlexTensor, eps: f64
     let shape = x.layout().shape().clone();
     let width = shape[shape.num_dims() - 1];
     let (xs, gs) = (values(&x), values(&grad));
-    assert_eq!(xs.len(), gs.len(), "RMS backward: gradient and input differ in size");
+    assert_eq!(
+        xs.len(),
+        gs.len(),
+        "RMS backward: gradient and input differ in size"
+    );
     let fill = |start: usize, slots: &mut [MaybeUninit<f32>]| {
         let rows = slots
             .chunks_mut(width)
@@ -110,7 +114,11 @@ pub(crate) fn layer_norm_backward(
     let shape = x.layout().shape().clone();
     let width = shape[shape.num_dims() - 1];
     let (xs, w, gs) = (values(&x), values(&weight), values(&grad));
-    assert_eq!(xs.len(), gs.len(), "LayerNorm backward: gradient and input differ in size");
+    assert_eq!(
+        xs.len(),
+        gs.len(),
+        "LayerNorm backward: gradient and input differ in size"
+    );
     let rows_per_block = (CHUNK / width.max(1)).max(1);
     let block = rows_per_block * width;
     let mut dx = Vec::with_capacity(xs.len());

@@ -86,7 +86,11 @@ pub(crate) fn masked_softmax_backward(
     let (rows_per_batch, k_len) = (shape[1] * shape[2], shape[3]);
     let q_len = visible.layout().shape()[1];
     let (ps, gs) = (values(&probs), values(&grad));
-    assert_eq!(ps.len(), gs.len(), "softmax backward: gradient and output differ in size");
+    assert_eq!(
+        ps.len(),
+        gs.len(),
+        "softmax backward: gradient and output differ in size"
+    );
     let seen = &visible.storage::<u8>()[visible.layout().start_offset()..];
     let fill = |start: usize, slots: &mut [MaybeUninit<f32>]| {
         let rows = slots
