@@ -313,7 +313,7 @@ pub fn training_step(
         let t_backward = ms(t);
         let t = Instant::now();
         let clip = clip_factor(global_grad_norm(&model, &grads), Some(1.0));
-        model = optim.step(model, &mut grads, clip, &lr);
+        model = optim.step(model, &mut grads, clip, &lr).0;
         device.sync().expect("device sync");
         let t_update = ms(t);
         if step >= warmup {

@@ -18,8 +18,9 @@ use stpi_model::fusion::Observation;
 use stpi_model::groups::Group;
 use stpi_model::lora::LoraConfig;
 use stpi_model::prompts::PromptMask;
-use stpi_model::stpi::StPiConfig;
+use stpi_model::stpi::{SampleShape, StPiConfig};
 
+use crate::memory;
 use crate::stage::Stage;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -48,6 +49,8 @@ pub struct TrainConfig {
     pub checkpoint: CheckpointConfig,
     #[serde(default)]
     pub init: InitConfig,
+    #[serde(default)]
+    pub skip_nonfinite: SkipConfig,
 }
 
 /// The model: a named preset, with the paper's ablation switches on top.
@@ -148,6 +151,9 @@ pub struct LossOverride {
 }
 
 /// AdamW with decoupled weight decay (PyTorch's `torch.optim.AdamW`), global-norm clipping.
+///
+/// Bounds ([`LoadedConfig::validate`]): `0 < lr ≤` [`MAX_LR`] (also per group), betas in
+/// [0, 1), `eps > 0`, `0 ≤ weight_decay ≤` [`MAX_WEIGHT_DECAY`], `clip_norm > 0`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OptimConfig {
@@ -171,6 +177,17 @@ pub struct OptimConfig {
     #[serde(default)]
     pub group_lr: BTreeMap<String, f64>,
 }
+
+/// The largest learning rate accepted. Adam moves each parameter by about `lr` per step
+/// whatever the gradient's scale (the update is `m̂ / √v̂`, of magnitude ≤ 1 in a steady
+/// state), and this model's weights are initialised at scales of 0.02 to 1: a rate of 1 already
+/// rewrites them in one step, so a larger one is a typo, not a schedule.
+pub const MAX_LR: f64 = 1.0;
+
+/// The largest weight decay accepted: decoupled decay multiplies each weight by
+/// `1 − lr · weight_decay` per step, and with `lr ≤ MAX_LR` this bound keeps that factor in
+/// [0, 1]; past it the factor goes negative and every step flips the weights' sign.
+pub const MAX_WEIGHT_DECAY: f64 = 1.0;
 
 fn beta1() -> f64 {
     0.9
@@ -226,6 +243,35 @@ impl Default for CheckpointConfig {
             keep_last: 3,
             keep_every: 0,
         }
+    }
+}
+
+/// How far `--skip-nonfinite` goes. One batch with a non-finite loss or gradient is a data
+/// problem worth skipping; steps that keep failing mean the run has diverged, and skipping them
+/// all would end a "successful" run that learned nothing. Past either limit the run stops
+/// without saving.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SkipConfig {
+    /// Non-finite steps in a row that may be skipped.
+    pub max_consecutive: u64,
+    /// Non-finite steps of the stage that may be skipped, counting those before a resume.
+    /// Default: 1% of the stage's steps, at least 1.
+    pub max_total: Option<u64>,
+}
+
+impl Default for SkipConfig {
+    fn default() -> Self {
+        SkipConfig {
+            max_consecutive: 3,
+            max_total: None,
+        }
+    }
+}
+
+impl SkipConfig {
+    pub fn max_total_for(&self, stage_steps: u64) -> u64 {
+        self.max_total.unwrap_or((stage_steps / 100).max(1))
     }
 }
 
@@ -344,9 +390,17 @@ impl LoadedConfig {
                     message: format!("{} is already included (a cycle)", file.display()),
                 });
             }
-            let text = std::fs::read_to_string(&file).map_err(|e| ConfigError::Read {
-                path: file.clone(),
-                message: e.to_string(),
+            let text = std::fs::read_to_string(&file).map_err(|e| match files.last() {
+                None => ConfigError::Read {
+                    path: file.clone(),
+                    message: e.to_string(),
+                },
+                Some((including, text)) => ConfigError::Field {
+                    path: including.clone(),
+                    line: locate(text, &FieldPath::parse("include")).map(|(l, _)| l),
+                    field: "include".into(),
+                    message: format!("cannot read {}: {e}", file.display()),
+                },
             })?;
             let mut table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
                 path: file.clone(),
@@ -415,13 +469,72 @@ impl LoadedConfig {
         Ok(stage)
     }
 
-    /// The resolved model sizes, validated.
+    /// The resolved model sizes, validated, and small enough that a micro-batch of
+    /// `data.batch_size` samples can fit on one device ([`crate::memory`]).
     pub fn model(&self) -> Result<StPiConfig, ConfigError> {
         let config = model_config(&self.config.model);
         config
             .validate()
             .map_err(|e| self.error("model", e.to_string()))?;
+        self.check_memory(&config, memory::device_ceiling())?;
         Ok(config)
+    }
+
+    /// Refuses shapes whose micro-batch needs more than `ceiling` bytes even at its floor,
+    /// blaming the field that, set back to its default (the preset's, or 1 sample), shrinks the
+    /// floor most.
+    fn check_memory(&self, config: &StPiConfig, ceiling: f64) -> Result<(), ConfigError> {
+        let batch = self.config.data.batch_size;
+        let floor = memory::micro_batch_floor(config, batch);
+        if floor <= ceiling {
+            return Ok(());
+        }
+        let m = &self.config.model;
+        let preset = preset_config(m.preset).shape;
+        type Reset = fn(&mut SampleShape, usize);
+        let shape_fields: [(&str, Option<usize>, usize, Reset); 5] = [
+            ("model.frames", m.frames, preset.frames, |s, v| s.frames = v),
+            ("model.views", m.views, preset.views, |s, v| s.views = v),
+            ("model.prompts", m.prompts, preset.prompts, |s, v| {
+                s.prompts = v
+            }),
+            ("model.semantic", m.semantic, preset.semantic, |s, v| {
+                s.semantic = v
+            }),
+            ("model.horizon", m.horizon, preset.horizon, |s, v| {
+                s.horizon = v
+            }),
+        ];
+        // Each candidate with the floor it would leave if set back to its default.
+        let mut candidates = vec![(
+            "data.batch_size",
+            batch,
+            memory::micro_batch_floor(config, 1),
+        )];
+        for (field, value, default, reset) in shape_fields {
+            if let Some(value) = value {
+                let mut smaller = config.clone();
+                reset(&mut smaller.shape, default);
+                candidates.push((field, value, memory::micro_batch_floor(&smaller, batch)));
+            }
+        }
+        let (field, value, _) = candidates
+            .into_iter()
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .expect("data.batch_size is always a candidate");
+        Err(self.error(
+            field,
+            format!(
+                "{value} makes one micro-batch of {batch} sample(s) need at least {} (its pixels \
+                 and one layer's attention over the {}-frame, {}-view, {}-prompt sequence), \
+                 more than one device holds ({})",
+                memory::human(floor),
+                config.shape.frames,
+                config.shape.views,
+                config.shape.prompts,
+                memory::human(ceiling)
+            ),
+        ))
     }
 
     /// The phases with their trainable groups and loss weights resolved, checked against the
@@ -506,8 +619,12 @@ impl LoadedConfig {
         let c = &self.config;
         let o = &c.optim;
         let positive = |v: f64| v.is_finite() && v > 0.0;
-        if !positive(o.lr) {
-            return Err(self.error("optim.lr", format!("a finite rate > 0, found {}", o.lr)));
+        let rate = |v: f64| positive(v) && v <= MAX_LR;
+        if !rate(o.lr) {
+            return Err(self.error(
+                "optim.lr",
+                format!("a rate in (0, {MAX_LR}], found {:e}", o.lr),
+            ));
         }
         for (name, beta) in [("optim.beta1", o.beta1), ("optim.beta2", o.beta2)] {
             if !(0.0..1.0).contains(&beta) {
@@ -517,10 +634,14 @@ impl LoadedConfig {
         if !positive(o.eps) {
             return Err(self.error("optim.eps", format!("a value > 0, found {}", o.eps)));
         }
-        if !(o.weight_decay.is_finite() && o.weight_decay >= 0.0) {
+        if !(0.0..=MAX_WEIGHT_DECAY).contains(&o.weight_decay) {
             return Err(self.error(
                 "optim.weight_decay",
-                format!("a value >= 0, found {}", o.weight_decay),
+                format!(
+                    "a value in [0, {MAX_WEIGHT_DECAY}] (each step scales weights by 1 − lr · \
+                     weight_decay), found {}",
+                    o.weight_decay
+                ),
             ));
         }
         if let Some(clip) = o.clip_norm
@@ -534,8 +655,8 @@ impl LoadedConfig {
         for (name, lr) in &o.group_lr {
             let field = format!("optim.group_lr.{name}");
             name.parse::<Group>().map_err(|e| self.error(&field, e))?;
-            if !positive(*lr) {
-                return Err(self.error(&field, format!("a finite rate > 0, found {lr}")));
+            if !rate(*lr) {
+                return Err(self.error(&field, format!("a rate in (0, {MAX_LR}], found {lr:e}")));
             }
         }
         let s = &c.schedule;
@@ -549,6 +670,19 @@ impl LoadedConfig {
             return Err(self.error(
                 "checkpoint.keep_last",
                 "at least 1 (the newest checkpoint is what --resume reads)",
+            ));
+        }
+        let skip = &c.skip_nonfinite;
+        if skip.max_consecutive == 0 {
+            return Err(self.error(
+                "skip_nonfinite.max_consecutive",
+                "at least 1 (to skip nothing, leave out --skip-nonfinite)",
+            ));
+        }
+        if skip.max_total == Some(0) {
+            return Err(self.error(
+                "skip_nonfinite.max_total",
+                "at least 1 (to skip nothing, leave out --skip-nonfinite)",
             ));
         }
         if let Some(lora) = &c.lora {
@@ -576,6 +710,13 @@ impl LoadedConfig {
                     format!("a finite weight >= 0, found {}", source.weight()),
                 ));
             }
+        }
+        if d.sources.iter().all(|s| s.weight() == 0.0) {
+            return Err(self.error(
+                "data.sources[0].weight",
+                "at least one source weighted above 0 (every weight is 0, so nothing would be \
+                 sampled)",
+            ));
         }
         Ok(())
     }
@@ -625,10 +766,7 @@ impl LoadedConfig {
 
 /// The model a `[model]` table describes: the preset with the ablation switches applied.
 pub fn model_config(m: &ModelConfig) -> StPiConfig {
-    let mut config = match m.preset {
-        Preset::Paper => StPiConfig::paper(),
-        Preset::Tiny => StPiConfig::tiny(),
-    };
+    let mut config = preset_config(m.preset);
     if let Some(mode) = m.prompt_mask {
         config.prompt_mask = mode;
     }
@@ -651,6 +789,13 @@ pub fn model_config(m: &ModelConfig) -> StPiConfig {
         }
     }
     config
+}
+
+fn preset_config(preset: Preset) -> StPiConfig {
+    match preset {
+        Preset::Paper => StPiConfig::paper(),
+        Preset::Tiny => StPiConfig::tiny(),
+    }
 }
 
 /// A stage as `--stage` names it.

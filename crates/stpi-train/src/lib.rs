@@ -5,7 +5,9 @@
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
 //!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
 //!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
-//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
+//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model),
+//!   [`memory`] (what a micro-batch needs at least), [`signals`] (Ctrl-C and SIGTERM: save,
+//!   then stop);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
@@ -21,6 +23,7 @@ pub mod convert;
 pub mod device;
 pub mod eval;
 pub mod infer;
+pub mod memory;
 pub mod metrics;
 pub mod objective;
 pub mod optimizer;
@@ -28,6 +31,7 @@ pub mod policy;
 pub mod replicas;
 pub mod schedule;
 pub mod setup;
+pub mod signals;
 pub mod stage;
 pub mod table;
 pub mod train;

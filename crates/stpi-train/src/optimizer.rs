@@ -95,21 +95,50 @@ impl AdamW {
     /// One update of every parameter that has a gradient in `grads`, each at `lr(path)`, with
     /// its gradient multiplied by `grad_scale` first (the clip factor). Parameters without a
     /// gradient (frozen ones) are returned untouched and get no state.
+    ///
+    /// Also returns the path of the first parameter (in module order) that the update left
+    /// non-finite, in its value or its second moment, if any: such a module and state must not
+    /// be saved. Checking the second moment covers the first, since `g²` overflows before `g`
+    /// can push `m` past the f32 range. The CPU path checks as it writes; other devices reduce
+    /// each result to one flag and read them all back in one synchronisation.
+    #[must_use = "a non-finite update must stop the run before it is saved"]
     pub fn step<M: Module>(
         &mut self,
         module: M,
         grads: &mut GradientsParams,
         grad_scale: f64,
         lr: &dyn Fn(&str) -> f64,
-    ) -> M {
+    ) -> (M, Option<String>) {
         let mut mapper = Updater {
             optim: self,
             grads,
             grad_scale,
             lr,
             path: Vec::new(),
+            finite: Vec::new(),
+            pending: Vec::new(),
         };
-        module.map(&mut mapper)
+        let module = module.map(&mut mapper);
+        let Updater {
+            finite, pending, ..
+        } = mapper;
+        let pending: Vec<f32> = if pending.is_empty() {
+            Vec::new()
+        } else {
+            Tensor::cat(pending, 0)
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("converted to f32 above")
+        };
+        let first = finite.into_iter().find_map(|(path, check)| {
+            let ok = match check {
+                Finite::Checked(ok) => ok,
+                Finite::Pending(i) => pending[i] == 1.0,
+            };
+            (!ok).then_some(path)
+        });
+        (module, first)
     }
 
     /// Writes the state as safetensors: `<path>.exp_avg` and `<path>.exp_avg_sq` flattened, with the per-parameter step counts in the metadata.
@@ -239,6 +268,17 @@ struct Updater<'a> {
     grad_scale: f64,
     lr: &'a dyn Fn(&str) -> f64,
     path: Vec<String>,
+    /// Each updated parameter, in module order, and whether its update stayed finite.
+    finite: Vec<(String, Finite)>,
+    /// Device-path results still on the device: one number each, 1 when the update stayed
+    /// finite and 0 when not.
+    pending: Vec<Tensor<1>>,
+}
+
+enum Finite {
+    Checked(bool),
+    /// Index into `Updater::pending`.
+    Pending(usize),
 }
 
 impl ModuleMapper for Updater<'_> {
@@ -262,7 +302,9 @@ impl ModuleMapper for Updater<'_> {
         let grad = grad.reshape([n]);
         let lr = (self.lr)(&path);
         if o.fused_on_cpu && grad.device() == Device::flex() {
-            let value = host_update(o, path, tensor.inner(), grad, self.grad_scale, lr);
+            let (value, finite) =
+                host_update(o, path.clone(), tensor.inner(), grad, self.grad_scale, lr);
+            self.finite.push((path, Finite::Checked(finite)));
             return Param::from_mapped_value(id, Tensor::from_inner(value).require_grad(), mapper);
         }
         let grad = if self.grad_scale == 1.0 {
@@ -302,6 +344,14 @@ impl ModuleMapper for Updater<'_> {
             value.mul_scalar(1.0 - lr * o.weight_decay)
         };
         let value = value - (exp_avg.clone() / denom).mul_scalar(lr / bias1);
+        let finite = value.clone().is_finite().all();
+        self.pending.push(
+            finite
+                .bool_and(exp_avg_sq.clone().is_finite().all())
+                .float(),
+        );
+        self.finite
+            .push((path.clone(), Finite::Pending(self.pending.len() - 1)));
         o.state.insert(
             path,
             Moments {
@@ -318,7 +368,8 @@ impl ModuleMapper for Updater<'_> {
 /// The CPU path of one parameter's update: the values, gradient and moments as host slices,
 /// updated in one fused pass (split over the rayon pool) instead of the device path's fifteen
 /// elementwise tensor passes, which Flex runs one by one on one core. Same operations in the
-/// same order and precision as the device path.
+/// same order and precision as the device path. Also returns whether every new value and
+/// second moment is finite.
 fn host_update<const D: usize>(
     o: &mut AdamW,
     path: String,
@@ -326,7 +377,7 @@ fn host_update<const D: usize>(
     grad: Tensor<1>,
     grad_scale: f64,
     lr: f64,
-) -> Tensor<D> {
+) -> (Tensor<D>, bool) {
     let shape = value.shape();
     let device = value.device();
     let host = |t: TensorData| t.convert::<f32>().try_into_vec::<f32>();
@@ -359,9 +410,12 @@ fn host_update<const D: usize>(
         decay: (1.0 - lr * o.weight_decay) as f32,
         step_size: (lr / bias1) as f32,
     };
-    fused_update(&k, &mut values, &grad, &mut m.exp_avg, &mut m.exp_avg_sq);
+    let finite = fused_update(&k, &mut values, &grad, &mut m.exp_avg, &mut m.exp_avg_sq);
     o.host.insert(path, m);
-    Tensor::from_data(TensorData::new(values, shape), &device)
+    (
+        Tensor::from_data(TensorData::new(values, shape), &device),
+        finite,
+    )
 }
 
 /// AdamW's per-element scalars in f32, as Burn applies a scalar to an f32 tensor.
@@ -382,13 +436,16 @@ struct Coefficients {
 /// threads share even a 1 M-element tensor.
 const CHUNK: usize = 1 << 16;
 
-fn fused_update(k: &Coefficients, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+/// Whether every new value and second moment is finite: checked while they are in registers,
+/// so the check costs no extra pass over memory.
+fn fused_update(k: &Coefficients, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
     use rayon::prelude::*;
     p.par_chunks_mut(CHUNK)
         .zip(g.par_chunks(CHUNK))
         .zip(m.par_chunks_mut(CHUNK))
         .zip(v.par_chunks_mut(CHUNK))
-        .for_each(|(((p, g), m), v)| {
+        .map(|(((p, g), m), v)| {
+            let mut finite = true;
             // Branch-free so it vectorises: a scale or decay of exactly 1 changes no bit.
             for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
                 let g = g * k.grad_scale;
@@ -396,8 +453,11 @@ fn fused_update(k: &Coefficients, p: &mut [f32], g: &[f32], m: &mut [f32], v: &m
                 *v = *v * k.beta2 + g * g * k.one_minus_beta2;
                 let denom = v.sqrt() / k.bias2_sqrt + k.eps;
                 *p = *p * k.decay - *m / denom * k.step_size;
+                finite &= p.is_finite() & v.is_finite();
             }
-        });
+            finite
+        })
+        .reduce(|| true, |a, b| a && b)
 }
 
 /// A flat f32 tensor for safetensors.

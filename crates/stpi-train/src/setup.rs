@@ -56,14 +56,7 @@ impl Setup {
     /// The loader, started at the run's cursor.
     pub fn loader(&self) -> Result<Loader, TrainError> {
         let config = self.config();
-        let mixture = Mixture {
-            sources: config
-                .data
-                .sources
-                .iter()
-                .map(|s| Ok((s.open()?, s.weight())))
-                .collect::<stpi_data::Result<_>>()?,
-        };
+        let mixture = open_mixture(&self.loaded)?;
         let m = &self.model_config;
         let sample = SampleConfig {
             window: m.shape.frames,
@@ -82,6 +75,32 @@ impl Setup {
         };
         Ok(Loader::start(mixture, sample, loader, self.cursor)?)
     }
+}
+
+/// Opens every source of the config, refusing a mixture with fewer samples than one batch.
+/// `--dry-run` calls it too, so that this is found before a run.
+pub fn open_mixture(loaded: &LoadedConfig) -> Result<Mixture, TrainError> {
+    let data = &loaded.config.data;
+    let mixture = Mixture {
+        sources: data
+            .sources
+            .iter()
+            .map(|s| Ok((s.open()?, s.weight())))
+            .collect::<stpi_data::Result<_>>()?,
+    };
+    let samples = mixture.epoch_len();
+    if data.batch_size > samples {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.batch_size"),
+                format!(
+                    "at most the {samples} sample(s) the sources weighted above 0 hold, found {}",
+                    data.batch_size
+                ),
+            )
+            .into());
+    }
+    Ok(mixture)
 }
 
 /// Prepares the run `options` describe on `device` (autodiff, the first replica's), and its

@@ -5,8 +5,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::optim::GradientsAccumulator;
@@ -25,6 +23,7 @@ use crate::optimizer::{clip_factor, global_grad_norm};
 use crate::replicas::Replicas;
 use crate::schedule::Schedule;
 use crate::setup::{Setup, setup};
+use crate::signals::{StopRequest, StopSignal};
 use crate::table::group_table;
 
 #[derive(Clone, Debug)]
@@ -56,8 +55,8 @@ pub enum Outcome {
     Finished(PathBuf),
     /// `--stop-after` reached.
     Stopped(PathBuf),
-    /// Ctrl-C: saved, not finished.
-    Interrupted(PathBuf),
+    /// Ctrl-C or SIGTERM: saved, not finished.
+    Interrupted { dir: PathBuf, signal: StopSignal },
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -80,8 +79,9 @@ pub(crate) fn refused(message: impl Into<String>) -> TrainError {
     TrainError::Refused(message.into())
 }
 
-/// Runs (or continues) one stage. `interrupt` is raised by Ctrl-C.
-pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, TrainError> {
+/// Runs (or continues) one stage. `stop` is raised by Ctrl-C or SIGTERM
+/// ([`crate::signals::listen`]).
+pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
     let replicas = Replicas::new(&options.devices);
     let (run, mut model) = setup(options, replicas.device(0))?;
     let total = run.total_steps();
@@ -114,6 +114,11 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
     let quiet_every = (total / 10).max(1);
     let mut phase = usize::MAX;
     let mut last_saved = None;
+    let mut skips = SkipBudget::new(
+        &trainer.run.config().skip_nonfinite,
+        total,
+        trainer.run.skipped,
+    );
 
     while trainer.run.step < total {
         if phase_at(&trainer.run.phases, trainer.run.step) != phase {
@@ -126,18 +131,8 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         let report;
         (model, report) = trainer.step(model, phase)?;
         let run = &mut trainer.run;
-        if let Some(what) = &report.nonfinite {
-            if !options.skip_nonfinite {
-                let last = checkpoint::latest(&run.run_dir)
-                    .map(|d| format!("the last good checkpoint is {}", d.display()))
-                    .unwrap_or_else(|_| "no checkpoint was saved yet".into());
-                return Err(refused(format!(
-                    "step {}: non-finite {what}; stopping ({last}). Lower the learning rate, \
-                     check the data with `stpi-data check`, or pass --skip-nonfinite to skip \
-                     such batches",
-                    run.step + 1
-                )));
-            }
+        check_finite(&report, options.skip_nonfinite, &mut skips, run)?;
+        if report.nonfinite.is_some() {
             run.skipped += 1;
         }
         run.step += 1;
@@ -166,23 +161,36 @@ pub fn train(options: &TrainOptions, interrupt: &AtomicBool) -> Result<Outcome, 
         progress.set_message(line);
 
         let every = run.config().checkpoint.every;
-        let stop = options.stop_after.is_some_and(|s| step >= s);
-        let interrupted = interrupt.load(Ordering::SeqCst);
-        if (every > 0 && step.is_multiple_of(every)) || step == total || stop || interrupted {
+        let stop_after = options.stop_after.is_some_and(|s| step >= s);
+        let signal = stop.get();
+        if (every > 0 && step.is_multiple_of(every))
+            || step == total
+            || stop_after
+            || signal.is_some()
+        {
             let dir = save(run, &model)?;
             progress.suspend(|| println!("saved {}", dir.display()));
             last_saved = Some(dir.clone());
-            if interrupted {
-                progress.abandon();
-                return Ok(Outcome::Interrupted(dir));
-            }
-            if stop && step < total {
-                progress.abandon();
-                return Ok(Outcome::Stopped(dir));
+            // A signal during the last step leaves nothing to resume: finish the stage.
+            if step < total {
+                if let Some(signal) = signal {
+                    progress.abandon();
+                    return Ok(Outcome::Interrupted { dir, signal });
+                }
+                if stop_after {
+                    progress.abandon();
+                    return Ok(Outcome::Stopped(dir));
+                }
             }
         }
     }
     progress.finish();
+    if let Some(signal) = stop.get() {
+        println!(
+            "{} came during the last step; the stage is complete",
+            signal.name()
+        );
+    }
     let run = &trainer.run;
     if run.skipped > 0 {
         println!(
@@ -217,6 +225,98 @@ struct StepReport {
     samples: usize,
     /// What was not finite, when the update was not applied.
     nonfinite: Option<String>,
+    /// The first parameter the applied update left non-finite.
+    diverged: Option<String>,
+}
+
+/// How many more non-finite steps `--skip-nonfinite` may skip ([`crate::config::SkipConfig`]).
+#[derive(Debug)]
+struct SkipBudget {
+    max_consecutive: u64,
+    max_total: u64,
+    consecutive: u64,
+    total: u64,
+}
+
+impl SkipBudget {
+    /// `skipped`: what the run skipped before it was resumed.
+    fn new(config: &crate::config::SkipConfig, total_steps: u64, skipped: u64) -> Self {
+        SkipBudget {
+            max_consecutive: config.max_consecutive,
+            max_total: config.max_total_for(total_steps),
+            consecutive: 0,
+            total: skipped,
+        }
+    }
+
+    /// Counts one more skipped step; the limit it passes, if any.
+    fn skip(&mut self) -> Result<(), String> {
+        self.consecutive += 1;
+        self.total += 1;
+        if self.consecutive > self.max_consecutive {
+            return Err(format!(
+                "{} steps in a row were non-finite (skip_nonfinite.max_consecutive = {})",
+                self.consecutive, self.max_consecutive
+            ));
+        }
+        if self.total > self.max_total {
+            return Err(format!(
+                "{} steps of the stage were non-finite (skip_nonfinite.max_total = {})",
+                self.total, self.max_total
+            ));
+        }
+        Ok(())
+    }
+
+    /// A step whose update was applied ends a run of skips.
+    fn applied(&mut self) {
+        self.consecutive = 0;
+    }
+}
+
+/// Whether the run may go on after `report`: not when the update left a parameter non-finite,
+/// nor after a non-finite loss or gradient without `--skip-nonfinite` or past its limits.
+fn check_finite(
+    report: &StepReport,
+    skip_nonfinite: bool,
+    skips: &mut SkipBudget,
+    run: &Setup,
+) -> Result<(), TrainError> {
+    let step = run.step + 1;
+    if let Some(path) = &report.diverged {
+        return Err(refused(format!(
+            "step {step}: the update left `{path}` non-finite; stopping without saving it ({}). \
+             Lower the learning rate (optim.lr, optim.group_lr) or the loss weights",
+            last_good(&run.run_dir)
+        )));
+    }
+    let Some(what) = &report.nonfinite else {
+        skips.applied();
+        return Ok(());
+    };
+    if !skip_nonfinite {
+        return Err(refused(format!(
+            "step {step}: non-finite {what}; stopping ({}). Lower the learning rate, check the \
+             data with `stpi-data check`, or pass --skip-nonfinite to skip such batches",
+            last_good(&run.run_dir)
+        )));
+    }
+    skips.skip().map_err(|limit| {
+        refused(format!(
+            "step {step}: non-finite {what}; {limit}, so the run has diverged rather than met a \
+             bad batch; stopping ({}). Lower the learning rate or check the data with \
+             `stpi-data check`",
+            last_good(&run.run_dir)
+        ))
+    })
+}
+
+/// The checkpoint a failed run can go back to, for its message. Every checkpoint is good: a
+/// run saves only after a step whose update stayed finite, or one that changed nothing.
+fn last_good(run_dir: &Path) -> String {
+    checkpoint::latest(run_dir)
+        .map(|d| format!("the last good checkpoint is {}", d.display()))
+        .unwrap_or_else(|_| "no checkpoint was saved yet".into())
 }
 
 impl Trainer {
@@ -284,6 +384,7 @@ impl Trainer {
         let factor = self.schedule.factor(step);
         let mut grads = accumulator.grads();
         let mut grad_norm = f64::NAN;
+        let mut diverged = None;
         if nonfinite.is_none() {
             grad_norm = global_grad_norm(&model, &grads);
             if !grad_norm.is_finite() {
@@ -299,7 +400,7 @@ impl Trainer {
                 peak * factor
             };
             let clip = clip_factor(grad_norm, config.optim.clip_norm);
-            model = run.optim.step(model, &mut grads, clip, &lr_of);
+            (model, diverged) = run.optim.step(model, &mut grads, clip, &lr_of);
             self.replicas.refresh(&model);
         }
         let report = StepReport {
@@ -308,6 +409,7 @@ impl Trainer {
             lr: config.optim.lr * factor,
             samples,
             nonfinite,
+            diverged,
         };
         Ok((model, report))
     }
@@ -369,21 +471,4 @@ fn progress_bar(total: u64, position: u64) -> ProgressBar {
     );
     bar.set_position(position);
     bar
-}
-
-/// Ctrl-C raises the flag once (the loop saves and exits); a second Ctrl-C exits at once.
-pub fn install_interrupt() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let seen = flag.clone();
-    let installed = ctrlc::set_handler(move || {
-        if seen.swap(true, Ordering::SeqCst) {
-            eprintln!("second interrupt: exiting without saving");
-            std::process::exit(130);
-        }
-        eprintln!("interrupt: saving a checkpoint after this step (Ctrl-C again to abort)");
-    });
-    if let Err(e) = installed {
-        eprintln!("warning: Ctrl-C will not save a checkpoint ({e})");
-    }
-    flag
 }

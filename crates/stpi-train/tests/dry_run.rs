@@ -178,3 +178,104 @@ fn a_missing_dataset_is_a_warning_in_a_dry_run_and_an_error_in_a_run() {
         "{text}"
     );
 }
+
+#[test]
+fn values_no_one_means_are_refused_with_the_bound() {
+    for (name, body, field, bound) in [
+        ("lr.toml", "\n[optim]\nlr = 1e38\n", "optim.lr", "(0, 1]"),
+        (
+            "group_lr.toml",
+            "\n[optim.group_lr]\nfusion = 10.0\n",
+            "optim.group_lr.fusion",
+            "(0, 1]",
+        ),
+        (
+            "decay.toml",
+            "\n[optim]\nweight_decay = 2.0\n",
+            "optim.weight_decay",
+            "[0, 1]",
+        ),
+        (
+            "skips.toml",
+            "\n[skip_nonfinite]\nmax_consecutive = 0\n",
+            "skip_nonfinite.max_consecutive",
+            "at least 1",
+        ),
+    ] {
+        let (ok, text) = dry(&over_stage1(name, body), &[]);
+        assert!(
+            !ok && text.contains(&format!("{name}:4: field `{field}`")) && text.contains(bound),
+            "{text}"
+        );
+    }
+}
+
+#[test]
+fn an_include_that_cannot_be_read_names_the_including_file_and_line() {
+    let c = write(
+        "includes.toml",
+        "stage = \"1\"\ninclude = \"no/such.toml\"\n",
+    );
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("includes.toml:2: field `include`") && text.contains("no/such.toml"),
+        "{text}"
+    );
+}
+
+/// The smoke stage 1 ScanNet source, with `extra` lines in its table.
+fn scannet_source(extra: &str) -> String {
+    let scans = root().join("datasets/scannet");
+    format!(
+        "\n[[data.sources]]\nkind = \"scannet\"\npath = {scans:?}\n{extra}\
+         [data.sources.layout]\ndescriptions = \"ScanRefer_filtered_val.json\"\n"
+    )
+}
+
+#[test]
+fn loader_checks_run_in_a_dry_run() {
+    // Every source weighted 0.
+    let c = over_stage1("zero.toml", &scannet_source("weight = 0.0\n"));
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("zero.toml:6: field `data.sources[0].weight`")
+            && text.contains("every weight is 0"),
+        "{text}"
+    );
+    // A batch larger than the fixture's samples.
+    let c = over_stage1("batch.toml", "\n[data]\nbatch_size = 1000\n");
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("batch.toml:4: field `data.batch_size`")
+            && text.contains("found 1000"),
+        "{text}"
+    );
+}
+
+#[test]
+fn shapes_that_no_device_could_hold_are_refused_naming_the_field() {
+    let c = over_stage1(
+        "frames.toml",
+        "\n[model]\npreset = \"tiny\"\nframes = 100000\n",
+    );
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("frames.toml:5: field `model.frames`")
+            && text.contains("100000 makes one micro-batch")
+            && text.contains("more than one device holds"),
+        "{text}"
+    );
+    let c = over_stage1("huge_batch.toml", "\n[data]\nbatch_size = 1000000000\n");
+    let (ok, text) = dry(&c, &[]);
+    assert!(
+        !ok && text.contains("huge_batch.toml:4: field `data.batch_size`")
+            && text.contains("more than one device holds"),
+        "{text}"
+    );
+    // The paper config's plan is printed.
+    let (ok, text) = train(&["--config", "configs/stage1.toml", "--dry-run"]);
+    assert!(
+        ok && text.contains("one micro-batch of 64 needs at least"),
+        "{text}"
+    );
+}

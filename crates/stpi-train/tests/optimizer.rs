@@ -106,7 +106,9 @@ fn matches_pytorch(label: &str, mut optim: AdamW) {
         );
         let lr = step["lr"].as_f64().unwrap();
         let factor = clip_factor(norm, config.clip_norm);
-        model = optim.step(model, &mut grads, factor, &|_| lr);
+        let nonfinite;
+        (model, nonfinite) = optim.step(model, &mut grads, factor, &|_| lr);
+        assert_eq!(nonfinite, None, "{label}, step {i}");
         for (name, got, want) in [
             ("a", host(model.a.val()), floats(&step["a"])),
             ("b", host(model.b.val()), floats(&step["b"])),
@@ -181,14 +183,14 @@ fn continues_exactly(
     let mut optim = make(&config);
     for k in [0.5, -1.0, 2.0] {
         let mut g = grads_for(&straight, k);
-        straight = optim.step(straight, &mut g, 1.0, &|_| 1e-2);
+        straight = optim.step(straight, &mut g, 1.0, &|_| 1e-2).0;
     }
     // Two steps, save, a fresh optimizer loads, one more step.
     let mut resumed = start();
     let mut optim = make(&config);
     for k in [0.5, -1.0] {
         let mut g = grads_for(&resumed, k);
-        resumed = optim.step(resumed, &mut g, 1.0, &|_| 1e-2);
+        resumed = optim.step(resumed, &mut g, 1.0, &|_| 1e-2).0;
     }
     let file = std::env::temp_dir().join(format!("stpi-adamw-{}.safetensors", std::process::id()));
     optim.save(&file).unwrap();
@@ -196,7 +198,49 @@ fn continues_exactly(
     reloaded.load(&file).unwrap();
     std::fs::remove_file(&file).unwrap();
     let mut g = grads_for(&resumed, 2.0);
-    resumed = reloaded.step(resumed, &mut g, 1.0, &|_| 1e-2);
+    resumed = reloaded.step(resumed, &mut g, 1.0, &|_| 1e-2).0;
     assert_eq!(host(straight.a.val()), host(resumed.a.val()), "{label}");
     assert_eq!(host(straight.b.val()), host(resumed.b.val()), "{label}");
+}
+
+#[test]
+fn an_update_that_leaves_a_parameter_non_finite_names_the_first_such_parameter() {
+    let config = OptimConfig {
+        lr: 1e-3,
+        beta1: 0.9,
+        beta2: 0.95,
+        eps: 1e-8,
+        weight_decay: 0.0,
+        clip_norm: None,
+        accumulation: 1,
+        group_lr: Default::default(),
+    };
+    let device = Device::default().autodiff();
+    let inner = Device::default();
+    let start = || Pair {
+        a: Param::from_tensor(Tensor::<2>::ones([2, 2], &device).require_grad()),
+        b: Param::from_tensor(Tensor::<1>::ones([3], &device).require_grad()),
+    };
+    // 1e20² overflows f32: the second moment becomes inf (and with it every later update of
+    // that parameter); a NaN gradient makes the value NaN.
+    let cases: [(f32, f32, Option<&str>); 4] = [
+        (0.5, -0.5, None),
+        (0.5, 1e20, Some("b")),
+        (f32::NAN, 1e20, Some("a")),
+        (1e20, 0.5, Some("a")),
+    ];
+    for (ga, gb, want) in cases {
+        for (label, mut optim) in both_paths(&config) {
+            let model = start();
+            let mut grads = GradientsParams::new();
+            grads.register(model.a.id, Tensor::<2>::full([2, 2], ga, &inner));
+            grads.register(model.b.id, Tensor::<1>::full([3], gb, &inner));
+            let (_, nonfinite) = optim.step(model, &mut grads, 1.0, &|_| 1e-3);
+            assert_eq!(
+                nonfinite.as_deref(),
+                want,
+                "{label}, gradients {ga} and {gb}"
+            );
+        }
+    }
 }

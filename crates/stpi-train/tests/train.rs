@@ -1,7 +1,8 @@
 //! `stpi-train` end to end on the smoke configs and fixture datasets: the three stages chained,
 //! freezing that holds across stages, exact resume (after `--stop-after`, after SIGKILL in the
-//! middle of a checkpoint write, after Ctrl-C), and the refusals: damaged checkpoints, a
-//! resume that changes the model's shape, non-finite losses.
+//! middle of a checkpoint write, after Ctrl-C or SIGTERM), a signal in the last step, and the
+//! refusals: damaged checkpoints, a resume that changes the model's shape, non-finite losses
+//! past the skip limits.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -525,44 +526,67 @@ fn damaged_checkpoints_stage_mismatches_and_shape_changes_are_refused() {
 }
 
 #[test]
-fn a_non_finite_loss_stops_the_run_or_is_skipped() {
+fn a_non_finite_loss_stops_the_run_or_is_skipped_within_the_limits() {
     let dir = scratch("nonfinite");
-    // A learning rate that overflows the weights after the first update.
-    let config = dir.join("diverge.toml");
     let base = root().join("configs/smoke/stage1.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "include = {base:?}\n\n[optim]\nlr = 1e30\nclip_norm = 1.0\n\n[checkpoint]\nevery = 1\n"
-        ),
-    )
-    .unwrap();
-    let config = config.to_str().unwrap();
-    let run = dir.join("stop");
-    let e = fails(&["--config", config, "--run-dir", run.to_str().unwrap()]);
+    // A spatial loss weight whose gradients square past f32: every step's norm is inf.
+    let config = |name: &str, extra: &str| {
+        let path = dir.join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "include = {base:?}\n\n[[phases]]\nrecipe = \"1\"\nsteps = 8\n\
+                 [phases.loss]\nspatial = 1e30\n{extra}"
+            ),
+        )
+        .unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let run = |config: &str, name: &str, extra: &[&str]| {
+        let run = dir.join(name);
+        let mut args = vec!["--config", config, "--run-dir", run.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        (fails(&args), run)
+    };
+
+    let diverge = config("diverge.toml", "");
+    let (e, _) = run(&diverge, "stop", &[]);
     assert!(
-        e.contains("non-finite") && e.contains("last good checkpoint"),
+        e.contains("step 1: non-finite") && e.contains("no checkpoint was saved"),
         "{e}"
     );
-    checkpoint::verify(&final_checkpoint(&run)).unwrap();
+    // The default total is 1% of the stage's steps, at least 1: the second skip stops 8 steps.
+    let (e, stopped) = run(&diverge, "default", &["--skip-nonfinite"]);
+    assert!(
+        e.contains("step 2: non-finite")
+            && e.contains("2 steps of the stage were non-finite (skip_nonfinite.max_total = 1)"),
+        "{e}"
+    );
+    let m = metrics::read(&stopped.join("metrics.jsonl")).unwrap();
+    assert!(m.len() == 1 && m[0].skipped, "{m:?}");
 
-    let run = dir.join("skip");
-    let out = train(config, &run, &["--skip-nonfinite"]);
-    assert!(out.contains("skipped for non-finite"), "{out}");
-    let m = metrics::read(&run.join("metrics.jsonl")).unwrap();
-    assert_eq!(m.len(), 8);
-    assert!(m.iter().any(|m| m.skipped));
+    let limited = config(
+        "limited.toml",
+        "\n[skip_nonfinite]\nmax_consecutive = 2\nmax_total = 100\n",
+    );
+    let (e, stopped) = run(&limited, "limited", &["--skip-nonfinite"]);
+    assert!(
+        e.contains("step 3: non-finite")
+            && e.contains("3 steps in a row were non-finite (skip_nonfinite.max_consecutive = 2)")
+            && e.contains("no checkpoint was saved"),
+        "{e}"
+    );
+    assert!(checkpoint::latest(&stopped).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-#[test]
-fn ctrl_c_saves_a_checkpoint_and_exits() {
-    let dir = scratch("sigint");
+/// A run of `steps` steps of the smoke stage 1 in `dir`, started with its output piped.
+fn spawn_long(dir: &Path, steps: u64, extra: &str) -> (std::process::Child, PathBuf) {
     let config = dir.join("long.toml");
     let base = root().join("configs/smoke/stage1.toml");
     std::fs::write(
         &config,
-        format!("include = {base:?}\n\n[[phases]]\nrecipe = \"1\"\nsteps = 100000\n"),
+        format!("include = {base:?}\n\n[[phases]]\nrecipe = \"1\"\nsteps = {steps}\n{extra}"),
     )
     .unwrap();
     let run = dir.join("run");
@@ -576,20 +600,67 @@ fn ctrl_c_saves_a_checkpoint_and_exits() {
     .stderr(Stdio::piped())
     .spawn()
     .unwrap();
+    (child, run)
+}
+
+/// Waits until `run` has logged `steps` steps, then sends `signal` (`INT`, `TERM`).
+fn signal_after(child: &std::process::Child, run: &Path, steps: usize, signal: &str) {
     let metrics_path = run.join("metrics.jsonl");
-    while std::fs::read_to_string(&metrics_path).map_or(0, |t| t.lines().count()) < 2 {
+    while std::fs::read_to_string(&metrics_path).map_or(0, |t| t.lines().count()) < steps {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     let status = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
         .unwrap();
     assert!(status.success());
+}
+
+#[test]
+fn ctrl_c_and_sigterm_save_a_checkpoint_and_exit_with_the_signal_status() {
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let dir = scratch(&format!("sig{signal}"));
+        let (child, run) = spawn_long(&dir, 100_000, "");
+        signal_after(&child, &run, 2, signal);
+        let out = child.wait_with_output().unwrap();
+        assert_eq!(out.status.code(), Some(code), "SIG{signal}: {}", text(&out));
+        assert!(
+            text(&out).contains(&format!("interrupted (SIG{signal}); saved")),
+            "{}",
+            text(&out)
+        );
+        let saved = checkpoint::read_state(&final_checkpoint(&run)).unwrap();
+        let logged = metrics::read(&run.join("metrics.jsonl")).unwrap().len() as u64;
+        assert_eq!(saved.step, logged);
+        // The run continues from there.
+        let out = train(
+            dir.join("long.toml").to_str().unwrap(),
+            &run,
+            &["--resume", "--stop-after", &(logged + 1).to_string()],
+        );
+        assert!(out.contains(&format!("at step {logged}")), "{out}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[test]
+fn a_signal_during_the_last_step_finishes_the_stage() {
+    let dir = scratch("last-step");
+    // Sent once step 7 of 8 is logged, the signal lands in step 8, which 16 micro-batches make
+    // last far longer than the few milliseconds `kill` takes to start.
+    let (child, run) = spawn_long(&dir, 8, "\n[optim]\naccumulation = 16\n");
+    signal_after(&child, &run, 7, "TERM");
     let out = child.wait_with_output().unwrap();
-    assert_eq!(out.status.code(), Some(130), "{}", text(&out));
-    assert!(text(&out).contains("interrupted; saved"), "{}", text(&out));
-    let saved = checkpoint::read_state(&final_checkpoint(&run)).unwrap();
-    let logged = metrics::read(&metrics_path).unwrap().len() as u64;
-    assert_eq!(saved.step, logged);
+    let out_text = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{out_text}");
+    assert!(
+        out_text.contains("SIGTERM: saving a checkpoint after this step")
+            && out_text.contains("SIGTERM came during the last step; the stage is complete")
+            && out_text.contains("done: ")
+            && !out_text.contains("--resume"),
+        "{out_text}"
+    );
+    assert!(run.join("loss.png").exists());
+    assert!(final_checkpoint(&run).ends_with("step-00000008"));
     std::fs::remove_dir_all(&dir).unwrap();
 }

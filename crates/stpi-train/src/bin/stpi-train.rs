@@ -7,8 +7,11 @@ use burn::tensor::Device;
 use clap::Parser;
 use stpi_train::config::LoadedConfig;
 use stpi_train::device::DeviceList;
+use stpi_train::memory;
+use stpi_train::setup::open_mixture;
+use stpi_train::signals;
 use stpi_train::table::group_table;
-use stpi_train::train::{Outcome, ResumeFrom, TrainOptions, install_interrupt, train};
+use stpi_train::train::{Outcome, ResumeFrom, TrainOptions, train};
 
 /// Train ST-π in the paper's three stages (SPEC §6) from a TOML config.
 ///
@@ -23,8 +26,8 @@ use stpi_train::train::{Outcome, ResumeFrom, TrainOptions, install_interrupt, tr
 ///   stpi-train --config configs/smoke/stage2.toml --stage 2 --init-from runs/smoke/stage1
 ///   stpi-train --config configs/smoke/stage3.toml --stage 3 --init-from runs/smoke/stage2
 ///
-/// Continue an interrupted run (Ctrl-C saves a checkpoint; a killed run resumes from its
-/// last complete one):
+/// Continue an interrupted run (Ctrl-C and SIGTERM save a checkpoint after the step and exit
+/// with 130 and 143; a killed run resumes from its last complete one):
 ///
 ///   stpi-train --config configs/smoke/stage1.toml --resume
 ///
@@ -55,7 +58,8 @@ struct Cli {
     /// micro-batch per device per accumulation step.
     #[arg(long, default_value = "flex")]
     device: DeviceList,
-    /// Skip a batch whose loss or gradient is NaN/inf (counted and logged) instead of stopping.
+    /// Skip a batch whose loss or gradient is NaN/inf (counted and logged) instead of stopping,
+    /// up to the config's `skip_nonfinite.max_consecutive` in a row and `max_total` in all.
     #[arg(long)]
     skip_nonfinite: bool,
     /// Save a checkpoint and stop once the stage has done this many steps (resume later).
@@ -79,6 +83,8 @@ fn main() -> ExitCode {
             Err(message) => fail(&message),
         };
     }
+    // Before any thread starts, so that every thread inherits the blocked signals.
+    let stop = signals::listen();
     let devices = match cli.device.devices() {
         Ok(devices) => devices,
         Err(message) => return fail(&message),
@@ -97,8 +103,7 @@ fn main() -> ExitCode {
         stop_after: cli.stop_after,
         restart: cli.restart,
     };
-    let interrupt = install_interrupt();
-    match stpi_model::kernels::on_compute_pool(|| train(&options, &interrupt)) {
+    match stpi_model::kernels::on_compute_pool(|| train(&options, &stop)) {
         Ok(Outcome::Finished(dir)) => {
             println!("done: {}", dir.display());
             ExitCode::SUCCESS
@@ -107,12 +112,13 @@ fn main() -> ExitCode {
             println!("stopped at {}; continue with --resume", dir.display());
             ExitCode::SUCCESS
         }
-        Ok(Outcome::Interrupted(dir)) => {
+        Ok(Outcome::Interrupted { dir, signal }) => {
             println!(
-                "interrupted; saved {}; continue with --resume",
+                "interrupted ({}); saved {}; continue with --resume",
+                signal.name(),
                 dir.display()
             );
-            ExitCode::from(130)
+            ExitCode::from(signal.exit_code())
         }
         Err(e) => fail(&e.to_string()),
     }
@@ -126,17 +132,27 @@ fn fail(message: &str) -> ExitCode {
 fn dry_run(cli: &Cli) -> Result<(), String> {
     let loaded = LoadedConfig::load(&cli.config).map_err(|e| e.to_string())?;
     loaded.validate().map_err(|e| e.to_string())?;
-    if let Err(e) = loaded.check_inputs() {
-        println!("warning: {e} (a run would stop here)");
-    }
     let stage = loaded
         .stage(cli.stage.as_deref())
         .map_err(|e| e.to_string())?;
     let phases = loaded.phases(stage).map_err(|e| e.to_string())?;
     let model_config = loaded.model().map_err(|e| e.to_string())?;
+    // The datasets may live only where the run will: a missing one is a warning here, and
+    // the sources that are present are opened to check the batch against their samples.
+    match loaded.check_inputs() {
+        Err(e) => println!("warning: {e} (a run would stop here)"),
+        Ok(()) => {
+            open_mixture(&loaded).map_err(|e| e.to_string())?;
+        }
+    }
     println!("# {} — stage {stage}, resolved", cli.config.display());
     println!("{}", loaded.resolved_toml());
-    println!("# model");
+    let floor = memory::micro_batch_floor(&model_config, loaded.config.data.batch_size);
+    println!(
+        "# model: one micro-batch of {} needs at least {} (pixels and one attention map)",
+        loaded.config.data.batch_size,
+        memory::human(floor)
+    );
     println!(
         "{}",
         toml::to_string_pretty(&model_config).map_err(|e| e.to_string())?
