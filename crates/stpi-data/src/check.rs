@@ -11,13 +11,14 @@ use crate::config::SourceConfig;
 use crate::depth::{decode_depth_png, frames_depth};
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
-use crate::lerobot::LeRobotDataset;
 use crate::lerobot::info::Info;
+use crate::lerobot::{LeRobotConfig, LeRobotDataset};
 use crate::rlds::RldsDataset;
 use crate::sample::sample_frames;
 use crate::scannet::ScanNetDataset;
 use crate::sidecar::SubtaskSidecar;
 use crate::source::EpisodeReader;
+use crate::subtasks::{SubtaskMode, missing_sidecar, whole_episode};
 
 #[derive(Debug, Default)]
 pub struct Report {
@@ -29,19 +30,49 @@ pub struct Report {
     pub problems: Vec<DataError>,
     /// Facts worth knowing that are not errors (skipped frames, unused descriptions).
     pub notes: Vec<String>,
+    /// The source settings the check used, as lines of a `[[sources]]` table (guesses filled
+    /// in), so a bare dataset's mapping can be pasted into a config.
+    pub mapping: Vec<String>,
+    /// Roles no guess could fill, as what to set ([`Mapping::Guessed`] only; from a config
+    /// they are problems).
+    pub to_set: Vec<String>,
+}
+
+/// Where a checked source's settings come from, which decides what a mapping gap is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mapping {
+    /// Guessed from a bare dataset by [`detect`]: the format is checked, and a role no guess
+    /// fills is reported as what to set.
+    Guessed,
+    /// Given by a data config: every gap is a problem, as it would stop training.
+    Config,
 }
 
 /// Guesses how to read `path` for `check` without a config: LeRobot if it has
 /// `meta/info.json`, RLDS if it holds `*.tfrecord*` shards, ScanNet if it has `scans/`.
-/// LeRobot roles are guessed from feature names and shapes; a config names them exactly.
+/// LeRobot roles left unguessed stay unset (see [`LeRobotConfig::filled`]); sub-tasks come
+/// from the sidecar where its file exists, else from whole episodes ([`crate::subtasks`]).
 pub fn detect(path: &Path) -> Result<SourceConfig> {
+    let subtasks_for = |root: &Path| match root.join(SIDECAR).exists() {
+        true => SubtaskMode::Sidecar,
+        false => SubtaskMode::Episode,
+    };
     if path.join("meta/info.json").exists() {
         let (info, _) = Info::read(&path.join("meta/info.json"))?;
+        let (mut features, _) = LeRobotConfig::default().filled(&info);
+        let depth = info
+            .features
+            .iter()
+            .filter(|(_, f)| f.is_visual() && f.is_depth_map())
+            .map(|(k, _)| k.clone())
+            .collect();
+        features.depth = pair_depth(&features.views, depth);
         return Ok(SourceConfig::Lerobot {
             path: path.to_path_buf(),
             weight: 1.0,
             sidecar: None,
-            features: guess_lerobot_roles(&info),
+            subtasks: subtasks_for(path),
+            features,
         });
     }
     let has_shards = std::fs::read_dir(path).is_ok_and(|entries| {
@@ -54,6 +85,7 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
             path: path.to_path_buf(),
             weight: 1.0,
             sidecar: None,
+            subtasks: subtasks_for(&rlds_root(path)),
             features: Default::default(),
         });
     }
@@ -81,34 +113,52 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
     ))
 }
 
-fn guess_lerobot_roles(info: &Info) -> crate::lerobot::LeRobotConfig {
-    let defaults = crate::lerobot::LeRobotConfig::default();
-    let find = |default: &str, len: usize, hints: &[&str]| {
-        if info.features.contains_key(default) {
-            return default.to_string();
-        }
-        info.features
-            .iter()
-            .find(|(k, f)| {
-                f.len() == len
-                    && f.dtype.starts_with("float")
-                    && hints.iter().any(|h| k.contains(h))
-            })
-            .map_or(default.to_string(), |(k, _)| k.clone())
-    };
-    let visual = |depth: bool| {
-        info.features
-            .iter()
-            .filter(move |(_, f)| f.is_visual() && f.is_depth_map() == depth)
-            .map(|(k, _)| k.clone())
-    };
-    let views: Vec<String> = visual(false).collect();
-    crate::lerobot::LeRobotConfig {
-        ee_pose: find(&defaults.ee_pose, 6, &["ee_pose", "cartesian", "eef"]),
-        gripper: find(&defaults.gripper, 1, &["gripper"]),
-        depth: pair_depth(&views, visual(true).collect()),
-        views,
+/// The default sidecar, relative to an episode dataset's root.
+const SIDECAR: &str = "meta/subtasks.jsonl";
+
+/// An RLDS source's root: the shard folder, or the folder of a single shard.
+fn rlds_root(path: &Path) -> PathBuf {
+    match path.is_dir() {
+        true => path.to_path_buf(),
+        false => path.parent().unwrap_or(Path::new(".")).to_path_buf(),
     }
+}
+
+/// A TOML basic string (JSON's escapes are TOML's for the text a feature key holds).
+fn quoted(text: &str) -> String {
+    serde_json::Value::from(text).to_string()
+}
+
+fn mapping_lines(subtasks: SubtaskMode, features: Option<&LeRobotConfig>) -> Vec<String> {
+    let mode = match subtasks {
+        SubtaskMode::Sidecar => "sidecar",
+        SubtaskMode::Episode => "episode",
+    };
+    let mut lines = vec![format!("subtasks = {}", quoted(mode))];
+    let Some(f) = features else {
+        return lines;
+    };
+    lines.push("[sources.features]".into());
+    for (role, reference) in [("ee_pose", &f.ee_pose), ("gripper", &f.gripper)] {
+        lines.push(match reference {
+            Some(r) => format!("{role} = {}", quoted(r)),
+            None => format!("# {role} = ?   (not found: see below)"),
+        });
+    }
+    let list = |items: Vec<String>| items.join(", ");
+    lines.push(format!(
+        "views = [{}]",
+        list(f.views.iter().map(|v| quoted(v)).collect())
+    ));
+    if !f.depth.is_empty() {
+        let pairs = f
+            .depth
+            .iter()
+            .map(|(v, d)| format!("{} = {}", quoted(v), quoted(d)))
+            .collect();
+        lines.push(format!("depth = {{ {} }}", list(pairs)));
+    }
+    lines
 }
 
 /// Pairs each depth feature with the view it was recorded with: the view its key names once
@@ -141,7 +191,7 @@ fn pair_depth(views: &[String], depth: Vec<String>) -> BTreeMap<String, String> 
 
 /// Checks one source. Opening problems end the check early (there is nothing to iterate);
 /// everything after that is collected.
-pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
+pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) -> Report {
     let mut report = Report {
         dataset: source.path().to_path_buf(),
         ..Default::default()
@@ -150,12 +200,25 @@ pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
         SourceConfig::Lerobot {
             path,
             sidecar,
+            subtasks,
             features,
             ..
         } => {
             report.kind = "LeRobot";
-            match LeRobotDataset::open(path, features.clone()) {
-                Ok(ds) => {
+            match LeRobotDataset::open_mapping(path, features.clone()) {
+                Ok((ds, gaps)) => {
+                    report.mapping = mapping_lines(*subtasks, Some(&ds.config));
+                    for gap in gaps {
+                        match mapping {
+                            Mapping::Guessed => report.to_set.push(format!(
+                                "`{}` in [sources.features]: {}; found {}",
+                                gap.role, gap.expected, gap.found
+                            )),
+                            Mapping::Config => report
+                                .problems
+                                .push(gap.into_error(&path.join("meta/info.json"))),
+                        }
+                    }
                     let shapes: Vec<Option<(u32, u32)>> = ds
                         .config
                         .views
@@ -165,12 +228,10 @@ pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
                             _ => None,
                         })
                         .collect();
-                    let sidecar = sidecar
-                        .clone()
-                        .unwrap_or_else(|| path.join("meta/subtasks.jsonl"));
+                    let sidecar = sidecar.clone().unwrap_or_else(|| path.join(SIDECAR));
                     check_episodes(
                         &EpisodeReader::LeRobot(ds),
-                        &sidecar,
+                        (&sidecar, *subtasks),
                         &shapes,
                         progress,
                         &mut report,
@@ -182,25 +243,22 @@ pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
         SourceConfig::Rlds {
             path,
             sidecar,
+            subtasks,
             features,
             ..
         } => {
             report.kind = "DROID RLDS";
+            report.mapping = mapping_lines(*subtasks, None);
             match RldsDataset::open(path, features.clone()) {
                 Ok(ds) => {
                     let refs = ds.records().collect();
-                    let root = if path.is_dir() {
-                        path.clone()
-                    } else {
-                        path.parent().unwrap_or(Path::new(".")).to_path_buf()
-                    };
                     let sidecar = sidecar
                         .clone()
-                        .unwrap_or_else(|| root.join("meta/subtasks.jsonl"));
+                        .unwrap_or_else(|| rlds_root(path).join(SIDECAR));
                     let shapes = vec![None; ds.config.views.len()];
                     check_episodes(
                         &EpisodeReader::Rlds(ds, refs),
-                        &sidecar,
+                        (&sidecar, *subtasks),
                         &shapes,
                         progress,
                         &mut report,
@@ -221,25 +279,49 @@ pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
     report
 }
 
+/// The sidecar a source names (read only when `mode` asks for it), by the rule of
+/// [`crate::subtasks`]: a missing file is a problem where the sidecar is required.
+fn read_sidecar_for_check(
+    (path, mode): (&Path, SubtaskMode),
+    report: &mut Report,
+) -> Option<SubtaskSidecar> {
+    match (mode, path.exists()) {
+        (SubtaskMode::Episode, present) => {
+            report.notes.push(match present {
+                false => format!(
+                    "no sub-task sidecar at {}: {}",
+                    path.display(),
+                    mode.describe()
+                ),
+                true => format!("{} is not read: {}", path.display(), mode.describe()),
+            });
+            None
+        }
+        (SubtaskMode::Sidecar, false) => {
+            report.problems.push(missing_sidecar(path));
+            None
+        }
+        (SubtaskMode::Sidecar, true) => match SubtaskSidecar::read_all(path) {
+            Ok((sidecar, problems)) => {
+                report.problems.extend(problems);
+                Some(sidecar)
+            }
+            Err(e) => {
+                report.problems.push(e);
+                None
+            }
+        },
+    }
+}
+
 fn check_episodes(
     reader: &EpisodeReader,
-    sidecar_path: &Path,
+    subtasks: (&Path, SubtaskMode),
     shapes: &[Option<(u32, u32)>],
     progress: &ProgressBar,
     report: &mut Report,
 ) {
-    let sidecar = match SubtaskSidecar::read_all(sidecar_path) {
-        Ok((sidecar, problems)) => {
-            report.problems.extend(problems);
-            Some(sidecar)
-        }
-        Err(e) => {
-            report.notes.push(format!(
-                "no sub-task sidecar ({e}); no samples can be built"
-            ));
-            None
-        }
-    };
+    let sidecar = read_sidecar_for_check(subtasks, report);
     progress.set_length(reader.count() as u64);
     for pos in 0..reader.count() {
         progress.inc(1);
@@ -261,6 +343,11 @@ fn check_episodes(
             report.samples += sample_frames(subtasks)
                 .filter(|&f| f < episode.len())
                 .count();
+        } else if subtasks.1 == SubtaskMode::Episode {
+            match whole_episode(&episode) {
+                Ok(whole) => report.samples += sample_frames(&whole).count(),
+                Err(e) => report.problems.push(e),
+            }
         }
         let all: Vec<usize> = (0..episode.len()).collect();
         for (view, shape) in episode.views.iter().zip(shapes) {

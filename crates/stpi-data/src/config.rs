@@ -14,11 +14,14 @@
 //! kind = "lerobot"               # or "rlds", "scannet"
 //! path = "../datasets/lerobot_v30_star"
 //! weight = 1.0
+//! subtasks = "sidecar"           # or "episode": see `subtasks` for the rule
 //! [sources.features]             # lerobot: which features are pose, gripper, views
 //! ee_pose = "observation.ee_pose"
-//! gripper = "observation.gripper_position"
+//! gripper = "observation.state[gripper]"   # an element of a vector feature, by name or index
 //! views = ["observation.images.exterior", "observation.images.wrist"]
 //! ```
+//!
+//! A LeRobot role left out is guessed from `meta/info.json` (`lerobot::roles`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -32,6 +35,7 @@ use crate::rlds::{RldsConfig, RldsDataset};
 use crate::sample::SampleConfig;
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
 use crate::source::{EpisodeReader, EpisodeSource, SampleSource};
+use crate::subtasks::SubtaskMode;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -58,6 +62,8 @@ pub enum SourceConfig {
         #[serde(default)]
         sidecar: Option<PathBuf>,
         #[serde(default)]
+        subtasks: SubtaskMode,
+        #[serde(default)]
         features: LeRobotConfig,
     },
     Rlds {
@@ -66,6 +72,8 @@ pub enum SourceConfig {
         weight: f64,
         #[serde(default)]
         sidecar: Option<PathBuf>,
+        #[serde(default)]
+        subtasks: SubtaskMode,
         #[serde(default)]
         features: RldsConfig,
     },
@@ -95,6 +103,16 @@ impl SourceConfig {
         }
     }
 
+    /// Where an episode source's sub-tasks come from; `None` for ScanNet.
+    pub fn subtasks(&self) -> Option<SubtaskMode> {
+        match self {
+            SourceConfig::Lerobot { subtasks, .. } | SourceConfig::Rlds { subtasks, .. } => {
+                Some(*subtasks)
+            }
+            SourceConfig::Scannet { .. } => None,
+        }
+    }
+
     /// The same source with its dataset and sidecar paths resolved against `base` (the config
     /// file's folder).
     pub fn resolved(&self, base: &Path) -> SourceConfig {
@@ -112,29 +130,32 @@ impl SourceConfig {
 
     /// Opens an episode source (LeRobot, RLDS); `None` for ScanNet, which has no episodes.
     pub fn open_episodes(&self) -> Result<Option<EpisodeSource>> {
-        let (reader, sidecar) = match self {
+        let (reader, sidecar, mode) = match self {
             SourceConfig::Lerobot {
                 path,
                 sidecar,
+                subtasks,
                 features,
                 ..
             } => (
                 EpisodeReader::LeRobot(LeRobotDataset::open(path, features.clone())?),
                 sidecar,
+                *subtasks,
             ),
             SourceConfig::Rlds {
                 path,
                 sidecar,
+                subtasks,
                 features,
                 ..
             } => {
                 let ds = RldsDataset::open(path, features.clone())?;
                 let refs = ds.records().collect();
-                (EpisodeReader::Rlds(ds, refs), sidecar)
+                (EpisodeReader::Rlds(ds, refs), sidecar, *subtasks)
             }
             SourceConfig::Scannet { .. } => return Ok(None),
         };
-        EpisodeSource::open(reader, sidecar.clone()).map(Some)
+        EpisodeSource::open(reader, sidecar.clone(), mode).map(Some)
     }
 
     pub fn open(&self) -> Result<Arc<dyn SampleSource>> {

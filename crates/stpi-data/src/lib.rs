@@ -6,7 +6,8 @@
 //! [`loader::Batch`]:
 //! - formats: [`lerobot`] (v2.1/v3.0 parquet + [`video`]), [`rlds`] over [`tfrecord`] and
 //!   [`tf_example`], [`scannet`] with [`ply`], the sub-task [`sidecar`], still images in
-//!   [`image_io`], depth maps in metres in [`depth`];
+//!   [`image_io`], depth maps in metres in [`depth`]; [`subtasks`] says whether a source's
+//!   sub-tasks come from the sidecar or are whole episodes;
 //! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
@@ -39,6 +40,7 @@ pub mod sample;
 pub mod scannet;
 pub mod sidecar;
 pub mod source;
+pub mod subtasks;
 pub mod tf_example;
 pub mod tfrecord;
 pub mod tokenize;

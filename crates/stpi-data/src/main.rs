@@ -6,13 +6,14 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use stpi_data::check::{check, detect};
+use stpi_data::check::{Mapping, check, detect};
 use stpi_data::config::DataConfig;
 use stpi_data::loader::{LoaderConfig, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::preview::{render, write_png};
 use stpi_data::sample::SampleConfig;
 use stpi_data::source::SampleSource;
+use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::{TextTokenizer, TokenSlot};
 use stpi_data::{DataError, Location};
 
@@ -24,7 +25,8 @@ use stpi_data::{DataError, Location};
     long_about = "Check, inspect and summarise ST-π training data.\n\n\
         Datasets are read in their published formats: LeRobot v2.1/v3.0 folders (meta/info.json), \
         DROID RLDS TFRecord shards, and ScanNet scenes with ScanRefer/Scan2Cap JSON. Episode \
-        datasets need the sub-task sidecar meta/subtasks.jsonl (SPEC §5.1).\n\n\
+        datasets take their sub-tasks from the sidecar meta/subtasks.jsonl (SPEC §5.1), or, with \
+        `subtasks = \"episode\"` on the source, use each episode as one sub-task.\n\n\
         Typical use:\n  \
         stpi-data check datasets/lerobot_v30_star\n  \
         stpi-data sample configs/data.toml --index 0 --json\n  \
@@ -41,7 +43,10 @@ struct Cli {
 enum Command {
     /// Validate a dataset: every episode, frame counts, feature shapes, non-finite values,
     /// sidecar ranges and overlaps, decodable images and videos. Lists every problem found
-    /// and exits non-zero if there was any.
+    /// and exits non-zero if there was any. On a bare dataset it prints the feature mapping it
+    /// guessed and what is left to set (not problems); with --config every gap is a problem.
+    /// A missing sidecar is a problem where the source has `subtasks = "sidecar"` (the
+    /// default); a bare dataset without one is checked with `subtasks = "episode"`.
     Check {
         /// A dataset folder (LeRobot root, RLDS shard folder or ScanNet root), or a TOML data
         /// config with --config to check all its sources with their exact settings.
@@ -110,19 +115,35 @@ fn progress(message: &str) -> ProgressBar {
 }
 
 fn run_check(path: &Path, is_config: bool) -> Result<bool, DataError> {
-    let sources = if is_config {
-        DataConfig::read(path)?.resolved_sources(path)
+    let (sources, mapping) = if is_config {
+        (
+            DataConfig::read(path)?.resolved_sources(path),
+            Mapping::Config,
+        )
     } else {
-        vec![detect(path)?]
+        (vec![detect(path)?], Mapping::Guessed)
     };
     let mut clean = true;
     for source in &sources {
-        let report = check(source, &progress("episodes"));
+        let report = check(source, mapping, &progress("episodes"));
         println!("{} dataset {}", report.kind, report.dataset.display());
         println!(
             "  {} episodes, {} frames, {} samples",
             report.episodes, report.frames, report.samples
         );
+        if !report.mapping.is_empty() {
+            let how = match mapping {
+                Mapping::Guessed => "guessed without a config; paste into a [[sources]] table",
+                Mapping::Config => "from the config, left-out roles guessed",
+            };
+            println!("  mapping ({how}):");
+            for line in &report.mapping {
+                println!("    {line}");
+            }
+        }
+        for gap in &report.to_set {
+            println!("  to set: {gap}");
+        }
         for note in &report.notes {
             println!("  note: {note}");
         }
@@ -173,6 +194,16 @@ fn run_sample(
     slots: Option<Slots>,
 ) -> Result<(), DataError> {
     let config = DataConfig::read(path)?;
+    for source in config.resolved_sources(path) {
+        if source.subtasks() == Some(SubtaskMode::Episode) {
+            // stderr, so that --json output stays one document.
+            eprintln!(
+                "note: {}: {}",
+                source.path().display(),
+                SubtaskMode::Episode.describe()
+            );
+        }
+    }
     let mixture = config.open_sources(path)?;
     let (source, i) = locate(&mixture, index, path)?;
     let (sample, _) = source.sample(i, &config.sample)?;

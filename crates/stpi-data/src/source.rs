@@ -11,7 +11,8 @@ use crate::lerobot::LeRobotDataset;
 use crate::rlds::{RecordRef, RldsDataset};
 use crate::sample::{Sample, SampleConfig, assemble, sample_frames};
 use crate::scannet::ScanNetDataset;
-use crate::sidecar::{Subtask, SubtaskSidecar};
+use crate::sidecar::Subtask;
+use crate::subtasks::{SubtaskMode, read_sidecar, whole_episode};
 
 pub trait SampleSource: Send + Sync {
     /// The dataset's root, for messages.
@@ -25,6 +26,8 @@ pub trait SampleSource: Send + Sync {
 }
 
 /// The episode readers behind an [`EpisodeSource`].
+// One reader per source, never in a collection: boxing the larger variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum EpisodeReader {
     LeRobot(LeRobotDataset),
     Rlds(RldsDataset, Vec<RecordRef>),
@@ -84,22 +87,39 @@ pub struct EpisodeSource {
 }
 
 impl EpisodeSource {
-    /// Reads every episode once (validating it against the sidecar) to index the samples.
-    pub fn open(reader: EpisodeReader, sidecar_path: Option<PathBuf>) -> Result<Self> {
-        let path = sidecar_path.unwrap_or_else(|| reader.root().join("meta/subtasks.jsonl"));
-        let sidecar = SubtaskSidecar::read(&path)?;
+    /// Reads every episode once (validating it against its sub-tasks) to index the samples.
+    /// `mode` says where the sub-tasks come from ([`crate::subtasks`]); `sidecar_path` is
+    /// the sidecar's, default `<root>/meta/subtasks.jsonl`.
+    pub fn open(
+        reader: EpisodeReader,
+        sidecar_path: Option<PathBuf>,
+        mode: SubtaskMode,
+    ) -> Result<Self> {
+        let sidecar = match mode {
+            SubtaskMode::Sidecar => {
+                let path =
+                    sidecar_path.unwrap_or_else(|| reader.root().join("meta/subtasks.jsonl"));
+                Some(read_sidecar(&path)?)
+            }
+            SubtaskMode::Episode => None,
+        };
         let mut subtasks = Vec::new();
         let mut index = Vec::new();
         for pos in 0..reader.count() {
             let episode = reader.read(pos)?;
-            if let Some(first) = sidecar
-                .check_episode(&episode.key, episode.len())
-                .into_iter()
-                .next()
-            {
-                return Err(first);
-            }
-            let mine = sidecar.get(&episode.key).unwrap_or_default().to_vec();
+            let mine = match &sidecar {
+                Some(sidecar) => {
+                    if let Some(first) = sidecar
+                        .check_episode(&episode.key, episode.len())
+                        .into_iter()
+                        .next()
+                    {
+                        return Err(first);
+                    }
+                    sidecar.get(&episode.key).unwrap_or_default().to_vec()
+                }
+                None => whole_episode(&episode)?,
+            };
             index.extend(sample_frames(&mine).map(|f| (pos, f)));
             subtasks.push(mine);
         }

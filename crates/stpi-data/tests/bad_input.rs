@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use indicatif::ProgressBar;
-use stpi_data::check::{check, detect};
+use stpi_data::check::{Mapping, check, detect};
 use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
 
 fn datasets() -> PathBuf {
@@ -13,7 +13,11 @@ fn datasets() -> PathBuf {
 }
 
 fn problems(path: &Path) -> Vec<String> {
-    let report = check(&detect(path).unwrap(), &ProgressBar::hidden());
+    let report = check(
+        &detect(path).unwrap(),
+        Mapping::Guessed,
+        &ProgressBar::hidden(),
+    );
     report.problems.iter().map(|p| p.to_string()).collect()
 }
 
@@ -123,18 +127,22 @@ fn missing_and_malformed_metadata_name_the_file() {
 #[test]
 fn wrong_dtype_or_shape_names_the_feature() {
     let config = LeRobotConfig {
-        ee_pose: "observation.state.joint_position".into(),
+        ee_pose: Some("observation.state.joint_position".into()),
         ..LeRobotConfig::default()
     };
     let e = LeRobotDataset::open(&datasets().join("lerobot_v21_droid"), config)
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("field `features.observation.state.joint_position`: expected float32/float64 of shape [6], found float32 of shape [7]"),
+        e.contains("field `features.observation.state.joint_position`: expected float32/float64 of shape [6]"),
+        "{e}"
+    );
+    assert!(
+        e.contains("found float32 of shape [7] without names"),
         "{e}"
     );
     let config = LeRobotConfig {
-        gripper: "language_instruction".into(),
+        gripper: Some("language_instruction".into()),
         ..LeRobotConfig::default()
     };
     let e = LeRobotDataset::open(&datasets().join("lerobot_v21_droid"), config)

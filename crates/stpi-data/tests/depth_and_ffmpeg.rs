@@ -11,7 +11,7 @@ use std::process::Command;
 
 use indicatif::ProgressBar;
 use stpi_data::Location;
-use stpi_data::check::{check, detect};
+use stpi_data::check::{Mapping, check, detect};
 use stpi_data::depth::{DepthMap, frames_depth};
 use stpi_data::episode::Episode;
 use stpi_data::image_io::frames_rgb;
@@ -43,8 +43,8 @@ fn ffmpeg_installed() -> bool {
 
 fn config() -> LeRobotConfig {
     LeRobotConfig {
-        ee_pose: "observation.ee_pose".into(),
-        gripper: "observation.gripper_position".into(),
+        ee_pose: Some("observation.ee_pose".into()),
+        gripper: Some("observation.gripper_position".into()),
         views: vec![FRONT.into(), WRIST.into()],
         depth: [
             (FRONT.into(), format!("{FRONT}_depth")),
@@ -115,7 +115,11 @@ fn quantised_depth_video_is_metres_at_the_right_frame() {
 }
 
 fn problems(path: &Path) -> Vec<String> {
-    let report = check(&detect(path).unwrap(), &ProgressBar::hidden());
+    let report = check(
+        &detect(path).unwrap(),
+        Mapping::Guessed,
+        &ProgressBar::hidden(),
+    );
     report.problems.iter().map(|p| p.to_string()).collect()
 }
 

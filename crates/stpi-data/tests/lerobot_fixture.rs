@@ -1,5 +1,6 @@
 //! The LeRobot fixtures read end to end: v3.0 written by `lerobot==0.4.4`
-//! (`scripts/data/make_lerobot_v30.py`) and v2.1 (`scripts/data/make_lerobot_v21.py`).
+//! (`scripts/data/make_lerobot_v30.py`), v2.1 (`scripts/data/make_lerobot_v21.py`) and a v3.0
+//! dataset shaped like most published ones (`scripts/data/make_lerobot_v30_generic.py`).
 
 use std::path::PathBuf;
 
@@ -10,6 +11,8 @@ use stpi_data::lerobot::table::{Table, as_i64};
 use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
 use stpi_data::sample::{SampleConfig, assemble};
 use stpi_data::sidecar::SubtaskSidecar;
+use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource};
+use stpi_data::subtasks::SubtaskMode;
 use stpi_data::{EpisodeKey, Location};
 
 fn datasets() -> PathBuf {
@@ -18,8 +21,8 @@ fn datasets() -> PathBuf {
 
 fn star_config() -> LeRobotConfig {
     LeRobotConfig {
-        ee_pose: "observation.ee_pose".into(),
-        gripper: "observation.gripper_position".into(),
+        ee_pose: Some("observation.ee_pose".into()),
+        gripper: Some("observation.gripper_position".into()),
         views: vec![
             "observation.images.exterior".into(),
             "observation.images.wrist".into(),
@@ -187,7 +190,7 @@ fn v21_droid_layout() {
 #[test]
 fn unknown_feature_names_list_what_the_dataset_has() {
     let config = LeRobotConfig {
-        ee_pose: "observation.cartesian".into(),
+        ee_pose: Some("observation.cartesian".into()),
         ..star_config()
     };
     let e = LeRobotDataset::open(&datasets().join("lerobot_v30_star"), config).unwrap_err();
@@ -197,4 +200,54 @@ fn unknown_feature_names_list_what_the_dataset_has() {
         "{msg}"
     );
     assert!(msg.contains("observation.ee_pose"), "{msg}");
+}
+
+/// `lerobot_v30_generic`: pose and gripper inside `observation.state`, names as
+/// `{"motors": [...]}` there and as a list in `action` (`scripts/data/make_lerobot_v30_generic.py`).
+#[test]
+fn generic_roles_are_guessed_from_names() {
+    let root = datasets().join("lerobot_v30_generic");
+    let ds = LeRobotDataset::open(&root, LeRobotConfig::default()).unwrap();
+    assert_eq!(ds.config.ee_pose.as_deref(), Some("observation.state[0:6]"));
+    assert_eq!(ds.config.gripper.as_deref(), Some("action[gripper]"));
+    assert_eq!(
+        ds.config.views,
+        ["observation.images.front", "observation.images.wrist"]
+    );
+    let ep = ds.read_episode(1).unwrap();
+    assert!((ep.ee_poses[5].position[0] - 0.45).abs() < 1e-6);
+    // The command (action[6]) closes a frame before the measurement (observation.state[6]).
+    assert_eq!(ep.gripper, [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+    let measured = LeRobotConfig {
+        gripper: Some("observation.state[gripper]".into()),
+        ..LeRobotConfig::default()
+    };
+    let ep = LeRobotDataset::open(&root, measured)
+        .unwrap()
+        .read_episode(1)
+        .unwrap();
+    assert_eq!(ep.gripper, [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
+}
+
+#[test]
+fn generic_episodes_are_whole_sub_tasks_without_a_sidecar() {
+    let root = datasets().join("lerobot_v30_generic");
+    let ds = LeRobotDataset::open(&root, LeRobotConfig::default()).unwrap();
+    let source =
+        EpisodeSource::open(EpisodeReader::LeRobot(ds), None, SubtaskMode::Episode).unwrap();
+    assert_eq!(source.len(), 14);
+    let whole = source.subtasks(0);
+    assert_eq!(whole.len(), 1);
+    assert_eq!((whole[0].start_frame, whole[0].end_frame), (0, 8));
+    assert!(whole[0].description.ends_with("fast"));
+
+    let ds = LeRobotDataset::open(&root, LeRobotConfig::default()).unwrap();
+    let Err(e) = EpisodeSource::open(EpisodeReader::LeRobot(ds), None, SubtaskMode::Sidecar) else {
+        panic!("opened without the sidecar it requires");
+    };
+    assert!(
+        e.to_string()
+            .contains("meta/subtasks.jsonl: expected the sub-task sidecar"),
+        "{e}"
+    );
 }

@@ -10,6 +10,7 @@ use stpi_data::rlds::{RldsConfig, RldsDataset};
 use stpi_data::sample::SampleConfig;
 use stpi_data::scannet::{ScanNetConfig, ScanNetDataset};
 use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource};
+use stpi_data::subtasks::SubtaskMode;
 
 fn datasets() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets")
@@ -19,7 +20,9 @@ fn rlds() -> Arc<dyn SampleSource> {
     let root = datasets().join("droid_rlds/droid/1.0.1");
     let ds = RldsDataset::open(&root, RldsConfig::default()).unwrap();
     let refs = ds.records().collect();
-    Arc::new(EpisodeSource::open(EpisodeReader::Rlds(ds, refs), None).unwrap())
+    Arc::new(
+        EpisodeSource::open(EpisodeReader::Rlds(ds, refs), None, SubtaskMode::Sidecar).unwrap(),
+    )
 }
 
 /// The STAR fixture through its PNG `image` feature: in the dev profile rav1d runs with debug
@@ -27,13 +30,13 @@ fn rlds() -> Arc<dyn SampleSource> {
 /// video.
 fn star() -> Arc<dyn SampleSource> {
     let config = LeRobotConfig {
-        ee_pose: "observation.ee_pose".into(),
-        gripper: "observation.gripper_position".into(),
+        ee_pose: Some("observation.ee_pose".into()),
+        gripper: Some("observation.gripper_position".into()),
         views: vec!["observation.images.top".into()],
         depth: Default::default(),
     };
     let ds = LeRobotDataset::open(&datasets().join("lerobot_v30_star"), config).unwrap();
-    Arc::new(EpisodeSource::open(EpisodeReader::LeRobot(ds), None).unwrap())
+    Arc::new(EpisodeSource::open(EpisodeReader::LeRobot(ds), None, SubtaskMode::Sidecar).unwrap())
 }
 
 fn scannet() -> Arc<dyn SampleSource> {

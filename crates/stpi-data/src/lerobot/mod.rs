@@ -1,8 +1,10 @@
-//! LeRobot datasets, format v2.1 and v3.0, read as `meta/info.json` describes them: no feature
-//! key is assumed, the loader config names which features are the end-effector pose, the
-//! gripper and the camera views.
+//! LeRobot datasets, format v2.1 and v3.0, read as `meta/info.json` describes them: the loader
+//! config names which features (or elements of vector features) are the end-effector pose, the
+//! gripper and the camera views, and [`roles`] guesses those it leaves out from the features'
+//! keys and `names`.
 
 pub mod info;
+pub mod roles;
 pub mod table;
 
 use std::collections::BTreeMap;
@@ -16,39 +18,31 @@ use crate::episode::{DepthSource, Episode, FrameSource, Pose, View};
 use crate::error::{DataError, EpisodeKey, Location, Result, parse_json, read_text};
 use crate::geometry::rotation_from_extrinsic_xyz;
 use info::{Info, TemplateValue, Version, fill_template};
+use roles::{Gap, Slot};
 use table::Table;
 
-/// Which features play which role. Defaults are the keys of LeRobot's DROID port
-/// (`lerobot/droid_1.0.1`).
-#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
+/// Which features play which role. A role left out is guessed from `meta/info.json` (see
+/// [`roles`]): LeRobot's DROID-port keys where the dataset has them, else features and elements
+/// whose names say what they are. Roles that name features take [`roles`]' references, so a
+/// value inside a vector feature is `"observation.state[7]"` or `"observation.state[gripper]"`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LeRobotConfig {
     /// 6 floats: x, y, z, roll, pitch, yaw (extrinsic XYZ, radians) in the robot base frame.
-    pub ee_pose: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ee_pose: Option<String>,
     /// 1 float in [0, 1]: the commanded gripper position, as SPEC §3.9's g is a command
     /// (DROID: `action.gripper_position`, 1 = closed).
-    pub gripper: String,
-    /// `image` or `video` features, in the order the sample's views use them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gripper: Option<String>,
+    /// `image` or `video` features, in the order the sample's views use them; empty: DROID's
+    /// two cameras where present, else every colour image/video feature in key order.
     pub views: Vec<String>,
     /// Depth recorded with a view: view feature → depth feature. A depth `image` feature holds
     /// 16-bit PNGs in `info.depth_unit` (default millimetres); a depth `video` feature is
     /// LeRobot's quantised 12-bit depth (`info.is_depth_map`, `video.depth_min`, …), decoded
     /// through ffmpeg.
     pub depth: BTreeMap<String, String>,
-}
-
-impl Default for LeRobotConfig {
-    fn default() -> Self {
-        LeRobotConfig {
-            ee_pose: "observation.state.cartesian_position".into(),
-            gripper: "action.gripper_position".into(),
-            views: vec![
-                "observation.images.exterior_1_left".into(),
-                "observation.images.wrist_left".into(),
-            ],
-            depth: BTreeMap::new(),
-        }
-    }
 }
 
 impl LeRobotConfig {
@@ -59,6 +53,49 @@ impl LeRobotConfig {
             .chain(self.depth.values())
             .map(String::as_str)
     }
+
+    /// The config with every role it leaves out filled by a guess from `info`, and the roles
+    /// no guess could fill.
+    pub fn filled(&self, info: &Info) -> (LeRobotConfig, Vec<Gap>) {
+        let mut gaps = Vec::new();
+        let mut keep = |guess: std::result::Result<String, Gap>| match guess {
+            Ok(reference) => Some(reference),
+            Err(gap) => {
+                gaps.push(gap);
+                None
+            }
+        };
+        let ee_pose = self
+            .ee_pose
+            .clone()
+            .or_else(|| keep(roles::guess_ee_pose(info)));
+        let gripper = self
+            .gripper
+            .clone()
+            .or_else(|| keep(roles::guess_gripper(info)));
+        let views = match self.views.is_empty() {
+            false => self.views.clone(),
+            true => roles::guess_views(info).unwrap_or_else(|gap| {
+                gaps.push(gap);
+                Vec::new()
+            }),
+        };
+        let config = LeRobotConfig {
+            ee_pose,
+            gripper,
+            views,
+            depth: self.depth.clone(),
+        };
+        (config, gaps)
+    }
+}
+
+/// Where the pose and the gripper are in a data row. Both or neither: an episode without one
+/// of them has no actions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionSlots {
+    pub ee_pose: Slot,
+    pub gripper: Slot,
 }
 
 /// Where one episode's rows and videos are.
@@ -80,7 +117,10 @@ pub struct LeRobotDataset {
     pub root: PathBuf,
     pub info: Info,
     pub version: Version,
+    /// The config as used: every role it left out filled by a guess where one was found.
     pub config: LeRobotConfig,
+    /// `None` where the pose or the gripper is a gap (only after [`LeRobotDataset::open_mapping`]).
+    pub actions: Option<ActionSlots>,
     pub episodes: Vec<EpisodeMeta>,
     /// task_index → task text.
     pub tasks: BTreeMap<i64, String>,
@@ -166,22 +206,39 @@ fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 impl LeRobotDataset {
+    /// Opens the dataset with every role resolved: a role the config leaves out and no guess
+    /// fills is an error saying what to set.
     pub fn open(root: &Path, config: LeRobotConfig) -> Result<Self> {
+        let (dataset, gaps) = Self::open_mapping(root, config)?;
+        match gaps.into_iter().next() {
+            Some(gap) => Err(gap.into_error(&dataset.info_path())),
+            None => Ok(dataset),
+        }
+    }
+
+    /// Opens the dataset with the roles that resolve and returns the gaps, so that `check`
+    /// without a config can validate the format and say what to set. Episodes read from it
+    /// have no actions while the pose or the gripper is a gap, and no views while the views are.
+    /// A reference the config does give must resolve.
+    pub fn open_mapping(root: &Path, config: LeRobotConfig) -> Result<(Self, Vec<Gap>)> {
         let info_path = root.join("meta/info.json");
         let (info, version) = Info::read(&info_path)?;
-        check_features(&info, &info_path, &config)?;
+        let (config, gaps) = config.filled(&info);
+        let actions = check_features(&info, &info_path, &config)?;
         let (episodes, tasks) = match version {
             Version::V21 => read_v21_meta(root)?,
             Version::V30 => read_v30_meta(root, &info, &config)?,
         };
-        Ok(LeRobotDataset {
+        let dataset = LeRobotDataset {
             root: root.to_path_buf(),
             info,
             version,
             config,
+            actions,
             episodes,
             tasks,
-        })
+        };
+        Ok((dataset, gaps))
     }
 
     fn info_path(&self) -> PathBuf {
@@ -291,14 +348,13 @@ impl LeRobotDataset {
             .visual_features()
             .filter(|v| self.info.features[*v].dtype == "image")
             .collect();
-        let mut columns = vec![
-            TIMESTAMP,
-            FRAME_INDEX,
-            EPISODE_INDEX,
-            TASK_INDEX,
-            self.config.ee_pose.as_str(),
-            self.config.gripper.as_str(),
-        ];
+        let mut columns = vec![TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, TASK_INDEX];
+        // The pose and the gripper may share a column (`observation.state[0:6]` and `[6]`).
+        for slot in self.actions.iter().flat_map(|a| [&a.ee_pose, &a.gripper]) {
+            if !columns.contains(&slot.key.as_str()) {
+                columns.push(&slot.key);
+            }
+        }
         columns.extend(&images);
         // Rows are still matched by episode_index below: the range only picks row groups.
         let table = Table::read_rows(&path, Some(&columns), meta.rows.clone())?;
@@ -315,7 +371,15 @@ impl LeRobotDataset {
             col(EPISODE_INDEX)?,
             col(TASK_INDEX)?,
         );
-        let (c_pose, c_grip) = (col(&self.config.ee_pose)?, col(&self.config.gripper)?);
+        let actions = match &self.actions {
+            Some(a) => Some((
+                col(&a.ee_pose.key)?,
+                &a.ee_pose,
+                col(&a.gripper.key)?,
+                &a.gripper,
+            )),
+            None => None,
+        };
 
         // v3.0 files hold many episodes; v2.1 files one, but checking costs nothing.
         let mut rows: Vec<(i64, &Vec<Field>)> = Vec::new();
@@ -370,12 +434,19 @@ impl LeRobotDataset {
                 })
             };
             timestamps.push(floats(c_ts, TIMESTAMP, 1)?[0]);
-            let p = floats(c_pose, &self.config.ee_pose, 6)?;
+            let Some((c_pose, pose, c_grip, grip)) = actions else {
+                continue;
+            };
+            let values = |c: usize, slot: &Slot| -> Result<Vec<f64>> {
+                let all = floats(c, &slot.key, slot.width)?;
+                Ok(all[slot.offset..slot.offset + slot.len].to_vec())
+            };
+            let p = values(c_pose, pose)?;
             ee_poses.push(Pose {
                 position: [p[0], p[1], p[2]],
                 rotation: rotation_from_extrinsic_xyz(p[3], p[4], p[5]),
             });
-            gripper.push(floats(c_grip, &self.config.gripper, 1)?[0]);
+            gripper.push(values(c_grip, grip)?[0]);
         }
         let task_index = rows
             .first()
@@ -455,21 +526,21 @@ impl LeRobotDataset {
     }
 }
 
-/// The config's features must exist with a usable dtype and shape.
-fn check_features(info: &Info, info_path: &Path, config: &LeRobotConfig) -> Result<()> {
-    let float = |key: &str, len: usize| -> Result<()> {
-        let f = info.feature(info_path, key)?;
-        if !matches!(f.dtype.as_str(), "float32" | "float64") || f.len() != len {
-            return Err(DataError::invalid(
-                Location::at(info_path).field(format!("features.{key}")),
-                format!("float32/float64 of shape [{len}]"),
-                format!("{} of shape {:?}", f.dtype, f.shape),
-            ));
-        }
-        Ok(())
+/// The config's features must exist with a usable dtype and shape; returns where the pose
+/// and the gripper are, when both are set.
+fn check_features(
+    info: &Info,
+    info_path: &Path,
+    config: &LeRobotConfig,
+) -> Result<Option<ActionSlots>> {
+    let resolve = |role: &str, reference: &Option<String>, len: usize| {
+        reference
+            .as_deref()
+            .map(|r| roles::resolve(info, info_path, role, r, len))
+            .transpose()
     };
-    float(&config.ee_pose, 6)?;
-    float(&config.gripper, 1)?;
+    let ee_pose = resolve("ee_pose", &config.ee_pose, 6)?;
+    let gripper = resolve("gripper", &config.gripper, 1)?;
     for key in config.visual_features() {
         let f = info.feature(info_path, key)?;
         if !f.is_visual() {
@@ -490,7 +561,9 @@ fn check_features(info: &Info, info_path: &Path, config: &LeRobotConfig) -> Resu
         }
         depth_encoding(info, info_path, key)?;
     }
-    Ok(())
+    Ok(ee_pose
+        .zip(gripper)
+        .map(|(ee_pose, gripper)| ActionSlots { ee_pose, gripper }))
 }
 
 /// How a depth feature's values map to metres, from its `info`.
