@@ -1,6 +1,12 @@
 #!/usr/bin/env python3
-"""Writes the DROID RLDS fixture: a droid/1.0.1-layout TFRecord shard with two episodes, its
-DROID-ST sub-task sidecar keyed by `file_path`, and a bad-CRC copy of one record.
+"""Writes the DROID RLDS fixture: a droid/1.0.1-layout TFRecord shard with two episodes, the
+`features.json` and `dataset_info.json` TFDS writes beside it, its DROID-ST sub-task sidecar keyed
+by `file_path`, and a bad-CRC copy of one record.
+
+The two JSON files follow TFDS's proto3 JSON as DROID publishes it (docs/the-droid-dataset.md
+shows its features.json): nested `featuresDict`s, `steps` as a `sequence`, int64s as strings. They
+list what the shard holds, images at the fixture's 36x64 (DROID: 180x320), and one shard of 2
+episodes.
 
 The protobuf (tf.train.Example) and the TFRecord framing are written by hand with the standard
 library, following tensorflow/core/example/{example,feature}.proto and TFDS's example serializer
@@ -85,6 +91,60 @@ def record(data):
     return n + struct.pack("<I", masked(n)) + data + struct.pack("<I", masked(data))
 
 
+# ---- TFDS metadata -------------------------------------------------------------------
+def tensor(dtype, *shape, cls="tensor_feature.Tensor"):
+    return {"pythonClassName": "tensorflow_datasets.core.features." + cls,
+            "tensor": {"shape": {"dimensions": [str(d) for d in shape]} if shape else {},
+                       "dtype": dtype, "encoding": "none"}}
+
+
+def scalar(dtype):
+    return tensor(dtype, cls="scalar.Scalar")
+
+
+def text():
+    return {"pythonClassName": "tensorflow_datasets.core.features.text_feature.Text", "text": {}}
+
+
+def image():
+    return {"pythonClassName": "tensorflow_datasets.core.features.image_feature.Image",
+            "image": {"shape": {"dimensions": [str(H), str(W), "3"]}, "dtype": "uint8",
+                      "encodingFormat": "jpeg"}}
+
+
+def features_dict(features):
+    return {"pythonClassName": "tensorflow_datasets.core.features.features_dict.FeaturesDict",
+            "featuresDict": {"features": features}}
+
+
+def features_json():
+    observation = features_dict({
+        "exterior_image_1_left": image(), "exterior_image_2_left": image(),
+        "wrist_image_left": image(), "cartesian_position": tensor("float64", 6),
+        "gripper_position": tensor("float64", 1), "joint_position": tensor("float64", 7)})
+    action_dict = features_dict({
+        "cartesian_position": tensor("float64", 6), "gripper_position": tensor("float64", 1),
+        "joint_position": tensor("float64", 7)})
+    step = features_dict({
+        "is_first": scalar("bool"), "is_last": scalar("bool"), "is_terminal": scalar("bool"),
+        "language_instruction": text(), "language_instruction_2": text(),
+        "language_instruction_3": text(), "observation": observation,
+        "action_dict": action_dict, "action": tensor("float64", 7),
+        "discount": scalar("float32"), "reward": scalar("float32")})
+    return features_dict({
+        "steps": {"pythonClassName": "tensorflow_datasets.core.features.dataset_feature.Dataset",
+                  "sequence": {"feature": step, "length": "-1"}},
+        "episode_metadata": features_dict({"file_path": text(), "recording_folderpath": text()})})
+
+
+def dataset_info_json(shard_bytes, episodes):
+    return {"fileFormat": "tfrecord", "moduleName": "droid.droid", "name": "droid",
+            "version": "1.0.1",
+            "splits": [{"filepathTemplate": "{DATASET}-{SPLIT}.{FILEFORMAT}-{SHARD_X_OF_Y}",
+                        "name": "train", "numBytes": str(shard_bytes),
+                        "shardLengths": [str(episodes)]}]}
+
+
 # ---- episodes ------------------------------------------------------------------------
 def jpeg(step, view):
     img = np.full((H, W, 3), (40 + 60 * view, 90, 160), np.uint8)
@@ -154,6 +214,9 @@ def main():
     records = [episode(*e) for e in EPISODES]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / SHARD).write_bytes(b"".join(record(r) for r in records))
+    (OUT / "features.json").write_text(json.dumps(features_json(), indent=1) + "\n")
+    info = dataset_info_json((OUT / SHARD).stat().st_size, len(records))
+    (OUT / "dataset_info.json").write_text(json.dumps(info, indent=1) + "\n")
     (OUT / "meta").mkdir(exist_ok=True)
     with open(OUT / "meta" / "subtasks.jsonl", "w") as f:
         for line in SUBTASKS:

@@ -7,15 +7,31 @@ Scene (original ScanNet frame, metres):
   table  (objectId 1, segment 42): box [3,5] x [1,2] x [0,0.5]
   wall   (objectId 2, segment 13): quad on x = 0 (nyu40 1: ScanRefer drops it)
   segment 99: one vertex (2.5, 1.5, 0.25) listed by the chair and then the table group
-              (the later group wins: it widens the table box to x >= 2.5)
+              (the later group wins: it joins the table's vertices)
   segment 5:  one unannotated vertex far away (must not touch any box)
-axisAlignment: 90 deg about z then +(10, 20, 0): (x, y, z) -> (10 - y, 20 + x, z), so
-  chair: centre (8.5, 21.5, 0.5), size (1, 1, 1); table: centre (8.5, 23.75, 0.25), size (1, 2.5, 0.5).
-Frames (SensReader export, 64x48 colour, fx = fy = 20, cx = 32, cy = 24; OpenCV camera axes):
-  0: camera at (1.5, -2, 0.5) looking along +y  -> chair centre at (0, 0, 3.5) in camera
+axisAlignment: a 3-4-5 turn about z (cos 0.8, sin 0.6, about 36.87 deg; not a right angle, so
+  an aligned box's corners turned back into a camera do not line up with the camera's axes)
+  then +(10, 20, 0): (x, y, z) -> (10 + 0.8x - 0.6y, 20 + 0.6x + 0.8y, z).
+  ScanRefer's boxes (aligned frame, min/max over the turned vertices):
+  chair: x' in [9.6, 11.0], y' in [21.4, 22.8]  -> centre (10.3, 22.1, 0.5), size (1.4, 1.4, 1)
+  table: x' in [11.1, 13.4] (the low end from the segment-99 vertex), y' in [22.6, 24.6]
+         -> centre (12.25, 23.6, 0.25), size (2.3, 2.0, 0.5)
+Frames (SensReader export, 64x48 colour, fx = fy = 20, cx = 32, cy = 24; OpenCV camera axes:
+  camera x = world x, camera y (down) = world -z, camera z (forward) = world +y):
+  0: camera at (1.5, -2, 0.5) looking along +y
   1: pose all -inf (as in ScanNet issue #9)      -> skipped
-  2: camera at (1.5, -3, 0.5), same orientation  -> chair centre at (0, 0, 4.5)
-  table in frame 0: centre (2.25, 0.25, 3.5), size (2.5, 0.5, 1)
+  2: camera at (1.5, -3, 0.5), same orientation
+  The sample target is the box of the object's vertices in the camera frame (SPEC 5.1); these
+  cameras are square to the original frame, so it is the original box shifted:
+  chair in frame 0: centre (0, 0, 3.5), size (1, 1, 1); in frame 2: centre (0, 0, 4.5)
+  table in frame 0: x in [1, 3.5], y in [0, 0.5], z in [3, 4] -> centre (2.25, 0.25, 3.5),
+         size (2.5, 0.5, 1)
+  (The box around ScanRefer's box turned into the camera would be wider: 1.4 * (0.8 + 0.6) =
+  1.96 for the chair, 2.3 * 0.8 + 2.0 * 0.6 = 3.04 for the table, both in x.)
+  Visibility is tested on ScanRefer's centre: the chair's at (0, 0, 3.5) / (0, 0, 4.5), the
+  table's at (2.46, 0.25, 3.53) / (2.46, 0.25, 4.53), all inside the 64x48 image.
+The script recomputes every number above with numpy from the files it wrote and stops if one
+differs (`check_expected`).
 
 Run: /work/venvs/lerobot/bin/python scripts/data/make_scannet.py   (needs numpy, pillow)
 """
@@ -80,7 +96,7 @@ def main():
             {"id": 2, "objectId": 2, "segments": [13], "label": "wall"},
         ],
         "segmentsFile": f"scannet.{SCENE}_vh_clean_2.0.010000.segs.json"}))
-    align = [0, -1, 0, 10, 1, 0, 0, 20, 0, 0, 1, 0, 0, 0, 0, 1]
+    align = [0.8, -0.6, 0, 10, 0.6, 0.8, 0, 20, 0, 0, 1, 0, 0, 0, 0, 1]
     (scan / f"{SCENE}.txt").write_text(
         "axisAlignment = " + " ".join(f"{v:.6f}" for v in align) + "\n"
         "colorHeight = 48\ncolorWidth = 64\ndepthHeight = 24\ndepthWidth = 32\n"
@@ -130,6 +146,54 @@ def main():
             "7\ttable\ttable\t1170\t7\t5\ttable\ttable\tTable\ttable\ttable\ttable\t04379243\t"
             "n04379243\ttable.n.02\ttable\t5"]
     ROOT.joinpath("scannetv2-labels.combined.tsv").write_text("\n".join([header] + rows) + "\n")
+    check_expected(scan, export)
+
+
+# (centre, size) per object, as the docstring works them out.
+ALIGNED = {"chair": ((10.3, 22.1, 0.5), (1.4, 1.4, 1.0)),
+           "table": ((12.25, 23.6, 0.25), (2.3, 2.0, 0.5))}
+IN_CAMERA = {("chair", 0): ((0, 0, 3.5), (1, 1, 1)), ("chair", 2): ((0, 0, 4.5), (1, 1, 1)),
+             ("table", 0): ((2.25, 0.25, 3.5), (2.5, 0.5, 1)),
+             ("table", 2): ((2.25, 0.25, 4.5), (2.5, 0.5, 1))}
+SCANREFER_CENTRE_IN_CAMERA = {("table", 0): (2.46, 0.25, 3.53)}
+
+
+def box(points):
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (lo + hi) / 2, hi - lo
+
+
+def check_expected(scan, export):
+    """Recomputes the docstring's boxes from the written files, by a different route than the
+    Rust reader: numpy over the PLY body, the matrices as text, homogeneous 4x4 inverses."""
+    ply = (scan / f"{SCENE}_vh_clean_2.ply").read_bytes()
+    end = ply.index(b"end_header\n") + len(b"end_header\n")
+    n = int(ply[:end].split(b"element vertex ")[1].split(b"\n")[0])
+    rows = np.frombuffer(ply[end:end + 16 * n], dtype=[("xyz", "<f4", 3), ("rgba", "u1", 4)])
+    xyz = rows["xyz"].astype(np.float64)
+    segs = np.array(json.loads((scan / f"{SCENE}_vh_clean_2.0.010000.segs.json").read_text())
+                    ["segIndices"])
+    owner = {}
+    for g in json.loads((scan / f"{SCENE}.aggregation.json").read_text())["segGroups"]:
+        for seg in g["segments"]:
+            owner[seg] = g["label"]  # later groups win shared segments
+    text = (scan / f"{SCENE}.txt").read_text().split("\n")[0].split(" = ")[1]
+    align = np.array([float(v) for v in text.split()]).reshape(4, 4)
+    homogeneous = np.hstack([xyz, np.ones((n, 1))])
+    for label, (centre, size) in ALIGNED.items():
+        mine = homogeneous[[owner.get(s) == label for s in segs]]
+        c, sz = box((mine @ align.T)[:, :3])
+        assert np.allclose(c, centre, atol=1e-5) and np.allclose(sz, size, atol=1e-5), (label, c, sz)
+        for f in (0, 2):
+            pose = np.loadtxt(export / "pose" / f"{f}.txt")
+            c, sz = box((mine @ np.linalg.inv(pose).T)[:, :3])
+            want = IN_CAMERA[(label, f)]
+            assert np.allclose(c, want[0], atol=1e-5) and np.allclose(sz, want[1], atol=1e-5), (
+                label, f, c, sz)
+    pose = np.loadtxt(export / "pose" / "0.txt")
+    centre = np.append(ALIGNED["table"][0], 1.0)
+    c = (np.linalg.inv(align @ pose) @ centre)[:3]
+    assert np.allclose(c, SCANREFER_CENTRE_IN_CAMERA[("table", 0)], atol=1e-5), c
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ use indicatif::ProgressBar;
 
 use crate::config::SourceConfig;
 use crate::depth::{decode_depth_png, frames_depth};
+use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
 use crate::lerobot::LeRobotDataset;
@@ -18,6 +19,7 @@ use crate::sample::sample_frames;
 use crate::scannet::ScanNetDataset;
 use crate::sidecar::SubtaskSidecar;
 use crate::source::EpisodeReader;
+use crate::tfds::{DATASET_INFO_FILE, DatasetInfo, FEATURES_FILE, Features};
 
 #[derive(Debug, Default)]
 pub struct Report {
@@ -188,23 +190,12 @@ pub fn check(source: &SourceConfig, progress: &ProgressBar) -> Report {
             report.kind = "DROID RLDS";
             match RldsDataset::open(path, features.clone()) {
                 Ok(ds) => {
+                    let shapes = rlds_image_sizes(&ds, &mut report);
+                    check_shard_lengths(&ds, path.is_dir(), &mut report);
                     let refs = ds.records().collect();
-                    let root = if path.is_dir() {
-                        path.clone()
-                    } else {
-                        path.parent().unwrap_or(Path::new(".")).to_path_buf()
-                    };
-                    let sidecar = sidecar
-                        .clone()
-                        .unwrap_or_else(|| root.join("meta/subtasks.jsonl"));
-                    let shapes = vec![None; ds.config.views.len()];
-                    check_episodes(
-                        &EpisodeReader::Rlds(ds, refs),
-                        &sidecar,
-                        &shapes,
-                        progress,
-                        &mut report,
-                    );
+                    let reader = EpisodeReader::Rlds(ds, refs);
+                    let sidecar = sidecar.clone().unwrap_or_else(|| reader.default_sidecar());
+                    check_episodes(&reader, &sidecar, &shapes, progress, &mut report);
                 }
                 Err(e) => report.problems.push(e),
             }
@@ -264,7 +255,12 @@ fn check_episodes(
         }
         let all: Vec<usize> = (0..episode.len()).collect();
         for (view, shape) in episode.views.iter().zip(shapes) {
-            let at = Location::at(&episode.source)
+            // Video frames live in their MP4, the others in the episode's own file.
+            let file = match &view.frames {
+                FrameSource::Video { path, .. } => path,
+                FrameSource::Encoded(_) | FrameSource::Files(_) => &episode.source,
+            };
+            let at = Location::at(file)
                 .episode(episode.key.clone())
                 .field(view.name.clone());
             match frames_rgb(&view.frames, &at, &all) {
@@ -290,6 +286,55 @@ fn check_episodes(
                 }
             }
         }
+    }
+}
+
+/// The stored size of each view's JPEGs from `features.json`, where TFDS wrote one; a view it
+/// does not describe as an image is a problem and goes unchecked.
+fn rlds_image_sizes(ds: &RldsDataset, report: &mut Report) -> Vec<Option<(u32, u32)>> {
+    let unchecked = vec![None; ds.config.views.len()];
+    let path = ds.root.join(FEATURES_FILE);
+    if !path.exists() {
+        report.notes.push(format!(
+            "no {} beside the shards; image sizes not checked",
+            path.display()
+        ));
+        return unchecked;
+    }
+    let features = match Features::read(&path) {
+        Ok(f) => f,
+        Err(e) => {
+            report.problems.push(e);
+            return unchecked;
+        }
+    };
+    ds.config
+        .views
+        .iter()
+        .map(|view| {
+            features.image_size(view).unwrap_or_else(|e| {
+                report.problems.push(e);
+                None
+            })
+        })
+        .collect()
+}
+
+/// Episodes per shard against `dataset_info.json`'s `shardLengths`, where TFDS wrote one.
+fn check_shard_lengths(ds: &RldsDataset, all_shards: bool, report: &mut Report) {
+    let path = ds.root.join(DATASET_INFO_FILE);
+    if !path.exists() {
+        report.notes.push(format!(
+            "no {} beside the shards; episode counts not checked",
+            path.display()
+        ));
+        return;
+    }
+    match DatasetInfo::read(&path) {
+        Ok(info) => report
+            .problems
+            .extend(info.check_shards(&ds.shards, all_shards)),
+        Err(e) => report.problems.push(e),
     }
 }
 

@@ -5,7 +5,7 @@
 //! Data flows reader → [`episode::Episode`] (or ScanNet scene) → [`sample::Sample`] →
 //! [`loader::Batch`]:
 //! - formats: [`lerobot`] (v2.1/v3.0 parquet + [`video`]), [`rlds`] over [`tfrecord`] and
-//!   [`tf_example`], [`scannet`] with [`ply`], the sub-task [`sidecar`], still images in
+//!   [`tf_example`] (with TFDS's metadata files in [`tfds`]), [`scannet`] with [`ply`], the sub-task [`sidecar`], still images in
 //!   [`image_io`], depth maps in metres in [`depth`];
 //! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
@@ -40,6 +40,7 @@ pub mod scannet;
 pub mod sidecar;
 pub mod source;
 pub mod tf_example;
+pub mod tfds;
 pub mod tfrecord;
 pub mod tokenize;
 pub mod video;

@@ -57,6 +57,8 @@ pub struct RecordRef {
 
 #[derive(Debug, Clone)]
 pub struct RldsDataset {
+    /// The dataset's folder (`droid/1.0.1`), also when one shard of it was opened: its
+    /// `meta/subtasks.jsonl` and TFDS's metadata files are found here.
     pub root: PathBuf,
     pub shards: Vec<TfRecordFile>,
     pub config: RldsConfig,
@@ -65,13 +67,14 @@ pub struct RldsDataset {
 impl RldsDataset {
     /// Opens one shard, or every `*.tfrecord*` file of a folder (TFDS names shards
     /// `<name>-<split>.tfrecord-<i>-of-<n>`), sorted by name.
-    pub fn open(root: &Path, config: RldsConfig) -> Result<Self> {
-        let paths = if root.is_dir() {
+    pub fn open(path: &Path, config: RldsConfig) -> Result<Self> {
+        let root = dataset_folder(path);
+        let paths = if path.is_dir() {
             let entries =
-                std::fs::read_dir(root).map_err(|e| DataError::io(Location::at(root), e))?;
+                std::fs::read_dir(path).map_err(|e| DataError::io(Location::at(path), e))?;
             let mut paths = Vec::new();
             for entry in entries {
-                let entry = entry.map_err(|e| DataError::io(Location::at(root), e))?;
+                let entry = entry.map_err(|e| DataError::io(Location::at(path), e))?;
                 let name = entry.file_name();
                 if name.to_string_lossy().contains(".tfrecord") {
                     paths.push(entry.path());
@@ -80,11 +83,11 @@ impl RldsDataset {
             paths.sort();
             paths
         } else {
-            vec![root.to_path_buf()]
+            vec![path.to_path_buf()]
         };
         if paths.is_empty() {
             return Err(DataError::invalid(
-                Location::at(root),
+                Location::at(path),
                 "TFRecord shards (files named *.tfrecord*)",
                 "none",
             ));
@@ -94,7 +97,7 @@ impl RldsDataset {
             .map(|p| TfRecordFile::open(p))
             .collect::<Result<_>>()?;
         Ok(RldsDataset {
-            root: root.to_path_buf(),
+            root,
             shards,
             config,
         })
@@ -126,6 +129,17 @@ impl RldsDataset {
         })?;
         let bytes = shard.read(r.record)?;
         episode_from_example(&shard.path, r.record, &bytes, &self.config)
+    }
+}
+
+/// The folder of the dataset at `path`: `path` itself, or the folder of a single shard.
+pub fn dataset_folder(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(parent) if !path.is_dir() => match parent.as_os_str().is_empty() {
+            true => PathBuf::from("."),
+            false => parent.to_path_buf(),
+        },
+        _ => path.to_path_buf(),
     }
 }
 

@@ -120,10 +120,12 @@ impl PromptTarget {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Sample {
     pub episode: EpisodeKey,
-    /// The current frame t.
+    /// The current frame as the dataset numbers it, for reports: the episode's frame index
+    /// (LeRobot, RLDS) or the SensReader frame number that names the export's files (ScanNet).
     pub frame: usize,
     pub instruction: String,
-    /// [W] episode frame indices, oldest → current.
+    /// [W] positions in the episode's frame lists, oldest → current: what the loader decodes.
+    /// The last is `frame` except for ScanNet, whose episode keeps only finite-pose frames.
     pub window_frames: Vec<usize>,
     /// [W] seconds relative to the current frame (≤ 0).
     pub timestamps: Vec<f32>,

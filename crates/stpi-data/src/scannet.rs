@@ -2,9 +2,10 @@
 //!
 //! A scene is read from the files ScanRefer downloads (`_vh_clean_2.ply`, `.aggregation.json`,
 //! `_vh_clean_2.0.010000.segs.json`, `<scene>.txt`) plus the SensReader export
-//! (`color/<i>.jpg`, `depth/<i>.png`, `pose/<i>.txt`, `intrinsic/`). Object boxes are computed
-//! exactly as ScanRefer's `load_scannet_data.py`/`batch_load_scannet_data.py` do, then expressed
-//! in the current frame's camera coordinates (SPEC §5.1).
+//! (`color/<i>.jpg`, `depth/<i>.png`, `pose/<i>.txt`, `intrinsic/`). Objects (their vertices,
+//! class and aligned-frame box) are found exactly as ScanRefer's
+//! `load_scannet_data.py`/`batch_load_scannet_data.py` do; a sample's target is the box of the
+//! object's vertices taken in the current frame's camera coordinates (SPEC §5.1).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -101,8 +102,32 @@ pub fn read_descriptions(path: &Path) -> Result<Vec<Description>> {
         .collect()
 }
 
-/// raw_category → nyu40id from `scannetv2-labels.combined.tsv`, columns found by header name.
-pub fn read_label_map(path: &Path) -> Result<HashMap<String, u32>> {
+/// raw_category → nyu40id from `scannetv2-labels.combined.tsv`, kept with its path so that a
+/// missing row is reported against the file that lacks it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabelMap {
+    pub path: PathBuf,
+    pub nyu40: HashMap<String, u32>,
+}
+
+impl LabelMap {
+    /// The nyu40 id of `label`, which segment group `group` of `aggregation` uses.
+    fn id(&self, label: &str, aggregation: &Path, group: usize) -> Result<u32> {
+        self.nyu40.get(label).copied().ok_or_else(|| {
+            DataError::invalid(
+                Location::at(&self.path).field("raw_category"),
+                format!(
+                    "a row for {label:?} (the label of segGroups[{group}] in {})",
+                    aggregation.display()
+                ),
+                "no such row",
+            )
+        })
+    }
+}
+
+/// Reads the label map, its columns found by header name.
+pub fn read_label_map(path: &Path) -> Result<LabelMap> {
     let text = read_text(path)?;
     let mut lines = text.lines().enumerate();
     let header: Vec<&str> = lines
@@ -141,7 +166,10 @@ pub fn read_label_map(path: &Path) -> Result<HashMap<String, u32>> {
         })?;
         map.insert(label.to_string(), id);
     }
-    Ok(map)
+    Ok(LabelMap {
+        path: path.to_path_buf(),
+        nyu40: map,
+    })
 }
 
 /// `axisAlignment` from `<scene>.txt` (row-major 4×4), identity when absent (test scans).
@@ -211,24 +239,32 @@ struct SegGroup {
     label: String,
 }
 
-/// An object's axis-aligned box in the axis-aligned scene frame, as ScanRefer computes it.
+/// An annotated object: ScanRefer's box of it in the axis-aligned scene frame, and its mesh
+/// vertices, from which its box in any camera frame is taken (SPEC §5.1).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ObjectBox {
     pub label: String,
     pub nyu40: u32,
     pub center: Vec3,
     pub size: Vec3,
+    /// The object's vertices as the PLY stores them, in the original ScanNet frame where the
+    /// SensReader poses live: a camera-frame box needs no detour through the aligned frame.
+    /// Kept at the file's f32 (a few hundred KB per scene).
+    #[serde(skip)]
+    pub vertices: Vec<[f32; 3]>,
 }
 
-/// The box computation of ScanRefer's preprocessing, step for step (its numbering in
+/// The object computation of ScanRefer's preprocessing, step for step (its numbering in
 /// shared/reference/dataset-formats.md §1.4): later segment groups overwrite the semantic and
 /// instance labels of segments they share with earlier ones, an object's class is the label of
-/// the first vertex of its first segment, and excluded classes are dropped.
+/// the first vertex of its first segment, boxes are taken over the `alignment`-transformed
+/// vertices, and excluded classes are dropped.
 fn compute_boxes(
-    aligned: &[Vec3],
+    vertices: &[[f32; 3]],
+    alignment: &Mat4,
     seg_indices: &[u64],
     groups: &[SegGroup],
-    label_map: &HashMap<String, u32>,
+    label_map: &LabelMap,
     aggregation_path: &Path,
 ) -> Result<BTreeMap<u32, ObjectBox>> {
     let mut seg_to_verts: HashMap<u64, Vec<usize>> = HashMap::new();
@@ -237,16 +273,17 @@ fn compute_boxes(
     }
     // Python dicts keep first-insertion order and a re-assigned key keeps its place.
     let mut object_segs: Vec<(u32, &[u64], &str)> = Vec::new();
-    let mut label_segs: Vec<(&str, Vec<u64>)> = Vec::new();
-    for g in groups {
+    // (label, the first group using it, its segments)
+    let mut label_segs: Vec<(&str, usize, Vec<u64>)> = Vec::new();
+    for (j, g) in groups.iter().enumerate() {
         let inst = g.object_id + 1;
         match object_segs.iter_mut().find(|(i, _, _)| *i == inst) {
             Some(entry) => *entry = (inst, &g.segments, &g.label),
             None => object_segs.push((inst, &g.segments, &g.label)),
         }
-        match label_segs.iter_mut().find(|(l, _)| *l == g.label) {
-            Some((_, segs)) => segs.extend(&g.segments),
-            None => label_segs.push((&g.label, g.segments.clone())),
+        match label_segs.iter_mut().find(|(l, _, _)| *l == g.label) {
+            Some((_, _, segs)) => segs.extend(&g.segments),
+            None => label_segs.push((&g.label, j, g.segments.clone())),
         }
     }
     for (j, g) in groups.iter().enumerate() {
@@ -264,22 +301,16 @@ fn compute_boxes(
             .map(Vec::as_slice)
             .unwrap_or_default()
     };
-    let mut sem = vec![0u32; aligned.len()];
-    for (label, segs) in &label_segs {
-        let id = *label_map.get(*label).ok_or_else(|| {
-            DataError::invalid(
-                Location::at(aggregation_path).field(format!("label {label:?}")),
-                "a raw_category of the label map",
-                "no such row",
-            )
-        })?;
+    let mut sem = vec![0u32; vertices.len()];
+    for (label, group, segs) in &label_segs {
+        let id = label_map.id(label, aggregation_path, *group)?;
         for &seg in segs {
             for &v in verts_of(seg) {
                 sem[v] = id;
             }
         }
     }
-    let mut ins = vec![0u32; aligned.len()];
+    let mut ins = vec![0u32; vertices.len()];
     let mut class_of: HashMap<u32, u32> = HashMap::new();
     for (inst, segs, _) in &object_segs {
         for &seg in *segs {
@@ -298,28 +329,48 @@ fn compute_boxes(
         if EXCLUDED_NYU40.contains(&nyu40) {
             continue;
         }
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for (p, _) in aligned.iter().zip(&ins).filter(|(_, i)| *i == inst) {
-            for d in 0..3 {
-                lo[d] = lo[d].min(p[d]);
-                hi[d] = hi[d].max(p[d]);
-            }
-        }
-        if lo[0] > hi[0] {
+        let mine: Vec<[f32; 3]> = vertices
+            .iter()
+            .zip(&ins)
+            .filter(|(_, i)| *i == inst)
+            .map(|(v, _)| *v)
+            .collect();
+        let aligned = mine
+            .iter()
+            .map(|v| transform_point(alignment, v.map(f64::from)));
+        let Some((center, size)) = bounding_box(aligned) else {
             continue; // every vertex went to a later object
-        }
+        };
         boxes.insert(
             inst - 1,
             ObjectBox {
                 label: label.to_string(),
                 nyu40,
-                center: [0, 1, 2].map(|d| (lo[d] + hi[d]) / 2.0),
-                size: [0, 1, 2].map(|d| hi[d] - lo[d]),
+                center,
+                size,
+                vertices: mine,
             },
         );
     }
     Ok(boxes)
+}
+
+/// Centre and size of the axis-aligned box of `points`; `None` when there are none.
+fn bounding_box(points: impl Iterator<Item = Vec3>) -> Option<(Vec3, Vec3)> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    (lo[0] <= hi[0]).then(|| {
+        (
+            [0, 1, 2].map(|d| (lo[d] + hi[d]) / 2.0),
+            [0, 1, 2].map(|d| hi[d] - lo[d]),
+        )
+    })
 }
 
 /// SensReader's `depth_shift`: exported depth PNGs hold millimetres.
@@ -344,7 +395,9 @@ pub struct ScanNetScene {
     pub axis_alignment: Mat4,
     /// Kept-class boxes by ScanRefer `object_id`.
     pub boxes: BTreeMap<u32, ObjectBox>,
-    /// Frames with finite poses, by frame number.
+    /// Frames with finite poses, in frame-number order. A frame's position in this list is what
+    /// the scene's episode, the loader and [`Sample::window_frames`] index; its `number` is
+    /// what [`Sample::frame`] and messages report.
     pub frames: Vec<CameraFrame>,
     /// Frame numbers whose pose had non-finite values (ScanNet issue #9) and were dropped.
     pub skipped_frames: Vec<usize>,
@@ -376,7 +429,7 @@ impl ScanNetScene {
         root: &Path,
         config: &ScanNetConfig,
         id: &str,
-        label_map: &HashMap<String, u32>,
+        label_map: &LabelMap,
     ) -> Result<Self> {
         let scan = root.join(&config.scans).join(id);
         let axis_alignment = read_axis_alignment(&scan.join(format!("{id}.txt")))?;
@@ -397,12 +450,9 @@ impl ScanNetScene {
         }
         let agg_path = scan.join(format!("{id}.aggregation.json"));
         let agg: Aggregation = parse_json(&agg_path, &read_text(&agg_path)?)?;
-        let aligned: Vec<Vec3> = vertices
-            .iter()
-            .map(|v| transform_point(&axis_alignment, v.map(f64::from)))
-            .collect();
         let boxes = compute_boxes(
-            &aligned,
+            &vertices,
+            &axis_alignment,
             &segs.seg_indices,
             &agg.seg_groups,
             label_map,
@@ -465,35 +515,30 @@ impl ScanNetScene {
         )))
     }
 
-    /// The object's box in the camera frame of `frames[position]`: the centre transformed, and
-    /// the size of the camera-axis-aligned box enclosing the rotated ScanRefer box.
+    /// Centre and size of the axis-aligned box of the object's mesh vertices in the camera frame
+    /// of `frames[position]` (SPEC §5.1). Boxing the vertices, not the corners of ScanRefer's
+    /// aligned box, keeps the box tight: unless the camera's axes happen to line up with the
+    /// aligned frame's, the box around the rotated corners is wider than the object.
     pub fn box_in_camera(&self, object_id: u32, position: usize) -> Option<(Vec3, Vec3)> {
         let b = self.boxes.get(&object_id)?;
-        let m = self.aligned_to_camera(position)?;
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for corner in 0..8 {
-            let p = [0, 1, 2].map(|d| {
-                let sign = if corner >> d & 1 == 1 { 0.5 } else { -0.5 };
-                b.center[d] + sign * b.size[d]
-            });
-            let q = transform_point(&m, p);
-            for d in 0..3 {
-                lo[d] = lo[d].min(q[d]);
-                hi[d] = hi[d].max(q[d]);
-            }
-        }
-        Some((
-            transform_point(&m, b.center),
-            [0, 1, 2].map(|d| hi[d] - lo[d]),
-        ))
+        // The vertices are in the original frame, like the pose: camera ← world is all it takes.
+        let world_to_camera = rigid_inverse(&self.frames.get(position)?.camera_to_world);
+        bounding_box(
+            b.vertices
+                .iter()
+                .map(|v| transform_point(&world_to_camera, v.map(f64::from))),
+        )
     }
 
-    /// Whether the box centre is in front of the camera and projects inside the colour image.
+    /// Whether the centre of ScanRefer's box is in front of the camera and projects inside the
+    /// colour image. That centre is one fixed point per object, so testing every frame at
+    /// opening costs one transform per frame rather than one per vertex.
     pub fn sees(&self, object_id: u32, position: usize) -> bool {
-        let Some((c, _)) = self.box_in_camera(object_id, position) else {
+        let (Some(b), Some(m)) = (self.boxes.get(&object_id), self.aligned_to_camera(position))
+        else {
             return false;
         };
+        let c = transform_point(&m, b.center);
         let [fx, fy, cx, cy] = self.color_intrinsics;
         let (w, h) = self.color_size;
         let (u, v) = (fx * c[0] / c[2] + cx, fy * c[1] / c[2] + cy);
@@ -542,11 +587,15 @@ impl ScanNetScene {
         config: &SampleConfig,
     ) -> Result<Sample> {
         config.validate()?;
-        let at = || {
-            Location::at(&self.scan_dir)
-                .episode(EpisodeKey::Name(self.id.clone()))
-                .frame(position)
-        };
+        let episode = || Location::at(&self.scan_dir).episode(EpisodeKey::Name(self.id.clone()));
+        let frame = self.frames.get(position).ok_or_else(|| {
+            DataError::invalid(
+                episode(),
+                format!("a frame position below {}", self.frames.len()),
+                position.to_string(),
+            )
+        })?;
+        let at = || episode().frame(frame.number);
         let (center, size) = self
             .box_in_camera(description.object_id, position)
             .ok_or_else(|| {
@@ -567,10 +616,11 @@ impl ScanNetScene {
         )];
         prompts.resize(config.prompts, PromptTarget::padding());
         let window_frames = config.window_frames(position);
-        let now = self.frames[position].number as f64 / fps;
+        let now = frame.number as f64 / fps;
         Ok(Sample {
             episode: EpisodeKey::Name(self.id.clone()),
-            frame: position,
+            // The export's number (its file name): positions skip the dropped frames.
+            frame: frame.number,
             instruction: description.description.clone(),
             timestamps: window_frames
                 .iter()
@@ -660,10 +710,17 @@ mod tests {
         }
     }
 
+    fn labels(rows: &[(&str, u32)]) -> LabelMap {
+        LabelMap {
+            path: "labels.tsv".into(),
+            nyu40: rows.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        }
+    }
+
     #[test]
     fn later_groups_win_shared_segments_and_walls_are_dropped() {
         // Vertices: 0–1 segment 7, 2–3 segment 42, 4 segment 99 (shared), 5 segment 13 (wall).
-        let aligned = [
+        let vertices = [
             [0.0, 0.0, 0.0],
             [1.0, 1.0, 1.0],
             [3.0, 0.0, 0.0],
@@ -677,10 +734,16 @@ mod tests {
             group(1, &[42, 99], "table"),
             group(2, &[13], "wall"),
         ];
-        let labels: HashMap<String, u32> = [("chair", 5), ("table", 7), ("wall", 1)]
-            .map(|(k, v)| (k.to_string(), v))
-            .into();
-        let boxes = compute_boxes(&aligned, &segs, &groups, &labels, Path::new("a.json")).unwrap();
+        let labels = labels(&[("chair", 5), ("table", 7), ("wall", 1)]);
+        let boxes = compute_boxes(
+            &vertices,
+            &IDENTITY4,
+            &segs,
+            &groups,
+            &labels,
+            Path::new("a.json"),
+        )
+        .unwrap();
         assert_eq!(boxes.len(), 2);
         assert_eq!(boxes[&0].center, [0.5, 0.5, 0.5]);
         assert_eq!(boxes[&0].size, [1.0, 1.0, 1.0]);
@@ -688,25 +751,50 @@ mod tests {
         assert_eq!(boxes[&1].center, [3.0, 1.0, 0.25]);
         assert_eq!(boxes[&1].size, [2.0, 2.0, 0.5]);
         assert_eq!(boxes[&1].nyu40, 7);
+        assert_eq!(boxes[&1].vertices, [vertices[2], vertices[3], vertices[4]]);
     }
 
     #[test]
-    fn unknown_labels_and_segments_name_the_aggregation() {
-        let labels: HashMap<String, u32> = [("chair".to_string(), 5)].into();
+    fn boxes_are_taken_after_the_alignment_and_vertices_kept_before_it() {
+        // A 90° turn about z: (x, y, z) → (−y, x, z), so the 2 × 1 × 1 box becomes 1 × 2 × 1.
+        let mut quarter = IDENTITY4;
+        quarter[0][..2].copy_from_slice(&[0.0, -1.0]);
+        quarter[1][..2].copy_from_slice(&[1.0, 0.0]);
+        let vertices = [[0.0, 0.0, 0.0], [2.0, 1.0, 1.0]];
+        let boxes = compute_boxes(
+            &vertices,
+            &quarter,
+            &[3, 3],
+            &[group(0, &[3], "chair")],
+            &labels(&[("chair", 5)]),
+            Path::new("a.json"),
+        )
+        .unwrap();
+        assert_eq!(boxes[&0].center, [-0.5, 1.0, 0.5]);
+        assert_eq!(boxes[&0].size, [1.0, 2.0, 1.0]);
+        assert_eq!(boxes[&0].vertices, vertices);
+    }
+
+    #[test]
+    fn a_missing_label_row_names_the_tsv_and_a_bad_segment_the_aggregation() {
+        let labels = labels(&[("chair", 5)]);
         let e = compute_boxes(
             &[[0.0; 3]],
+            &IDENTITY4,
             &[1],
-            &[group(0, &[1], "sofa")],
+            &[group(0, &[1], "chair"), group(1, &[1], "sofa")],
             &labels,
             Path::new("a.json"),
         )
         .unwrap_err();
-        assert!(
-            e.to_string().contains("a.json, field `label \"sofa\"`"),
-            "{e}"
+        assert_eq!(
+            e.to_string(),
+            "labels.tsv, field `raw_category`: expected a row for \"sofa\" (the label of \
+             segGroups[1] in a.json), found no such row"
         );
         let e = compute_boxes(
             &[[0.0; 3]],
+            &IDENTITY4,
             &[1],
             &[group(0, &[2], "chair")],
             &labels,
@@ -714,7 +802,8 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            e.to_string().contains("field `segGroups[0].segments`"),
+            e.to_string()
+                .contains("a.json, field `segGroups[0].segments`"),
             "{e}"
         );
     }

@@ -38,6 +38,12 @@ impl EpisodeReader {
         }
     }
 
+    /// Where the sub-task sidecar is unless a config names it (SPEC §5.1): one rule for
+    /// `check`, `sample` and training, whether a folder or a single RLDS shard was given.
+    pub fn default_sidecar(&self) -> PathBuf {
+        self.root().join("meta/subtasks.jsonl")
+    }
+
     pub fn count(&self) -> usize {
         match self {
             EpisodeReader::LeRobot(d) => d.episodes.len(),
@@ -86,7 +92,7 @@ pub struct EpisodeSource {
 impl EpisodeSource {
     /// Reads every episode once (validating it against the sidecar) to index the samples.
     pub fn open(reader: EpisodeReader, sidecar_path: Option<PathBuf>) -> Result<Self> {
-        let path = sidecar_path.unwrap_or_else(|| reader.root().join("meta/subtasks.jsonl"));
+        let path = sidecar_path.unwrap_or_else(|| reader.default_sidecar());
         let sidecar = SubtaskSidecar::read(&path)?;
         let mut subtasks = Vec::new();
         let mut index = Vec::new();

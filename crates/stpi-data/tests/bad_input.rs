@@ -182,3 +182,51 @@ fn the_tool_reports_and_exits_non_zero() {
         assert!(help.contains(cmd), "{help}");
     }
 }
+
+#[test]
+fn a_frame_size_unlike_the_feature_shape_names_the_video() {
+    let root = temp_copy("v21-shape", &datasets().join("lerobot_v21_droid"));
+    let info_path = root.join("meta/info.json");
+    let mut info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
+    info["features"]["observation.images.exterior_1_left"]["shape"] =
+        serde_json::json!([48, 80, 3]);
+    std::fs::write(&info_path, info.to_string()).unwrap();
+    let p = problems(&root);
+    contains(
+        &p,
+        &[
+            "observation.images.exterior_1_left/episode_000000.mp4, episode 0, frame 0, \
+             field `observation.images.exterior_1_left`",
+            "expected 80×48 pixels (the feature's shape), found 64×64",
+        ],
+    );
+    assert!(!p.iter().any(|m| m.contains(".parquet")), "{p:#?}");
+}
+
+#[test]
+fn the_av1_decoders_diagnostics_are_in_the_problem_not_on_stderr() {
+    let root = temp_copy("v21-av1", &datasets().join("lerobot_v21_droid"));
+    let video = root.join("videos/chunk-000/observation.images.wrist_left/episode_000000.mp4");
+    let mut bytes = std::fs::read(&video).unwrap();
+    // The first sample starts right after the `mdat` box header: make it a sequence-header OBU
+    // of profile 7 (AV1 has 0–2), which rav1d rejects with a logged diagnostic.
+    let data = bytes.windows(4).position(|w| w == b"mdat").unwrap() + 4;
+    bytes[data..data + 4].copy_from_slice(&[0b0000_1010, 2, 0xff, 0xff]);
+    std::fs::write(&video, bytes).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-data"))
+        .args(["check", root.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(!out.status.success());
+    assert!(
+        stdout.contains("wrist_left/episode_000000.mp4")
+            && stdout.contains("malformed AV1 stream: decoder error -22"),
+        "{stdout}"
+    );
+    assert!(!stderr.contains("Error parsing"), "{stderr}");
+}

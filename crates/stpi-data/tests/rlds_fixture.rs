@@ -2,6 +2,9 @@
 
 use std::path::PathBuf;
 
+use indicatif::ProgressBar;
+use stpi_data::check::check;
+use stpi_data::config::SourceConfig;
 use stpi_data::episode::FrameSource;
 use stpi_data::image_io::frames_rgb;
 use stpi_data::rlds::{RldsConfig, RldsDataset};
@@ -88,4 +91,102 @@ fn bad_crc_shard_is_reported_with_file_and_record() {
         "{e}"
     );
     assert!(e.contains("CRC mismatch in record data"), "{e}");
+}
+
+fn shard() -> PathBuf {
+    droid().join("droid-train.tfrecord-00000-of-00001")
+}
+
+#[test]
+fn a_single_shard_finds_the_sidecar_of_its_folder_in_sample_as_in_check() {
+    let source = |path: PathBuf| SourceConfig::Rlds {
+        path,
+        weight: 1.0,
+        sidecar: None,
+        features: RldsConfig::default(),
+    };
+    let folder = source(droid()).open().unwrap();
+    let single = source(shard()).open().unwrap();
+    assert_eq!(single.root(), droid());
+    assert_eq!(single.len(), folder.len());
+    assert_eq!(single.len(), 13, "8 + 5 frames, all covered by sub-tasks");
+    let report = check(&source(shard()), &ProgressBar::hidden());
+    assert!(report.problems.is_empty(), "{:#?}", report.problems);
+    assert_eq!(report.samples, single.len());
+}
+
+/// A copy of the fixture's folder in which `edit` changes a metadata file.
+fn edited_copy(name: &str, file: &str, edit: impl Fn(&mut serde_json::Value)) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("stpi-rlds-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("meta")).unwrap();
+    for f in [
+        "droid-train.tfrecord-00000-of-00001",
+        "features.json",
+        "dataset_info.json",
+        "meta/subtasks.jsonl",
+    ] {
+        std::fs::copy(droid().join(f), dir.join(f)).unwrap();
+    }
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(file)).unwrap()).unwrap();
+    edit(&mut json);
+    std::fs::write(dir.join(file), json.to_string()).unwrap();
+    dir
+}
+
+fn problems(path: PathBuf) -> Vec<String> {
+    let source = SourceConfig::Rlds {
+        path,
+        weight: 1.0,
+        sidecar: None,
+        features: RldsConfig::default(),
+    };
+    let report = check(&source, &ProgressBar::hidden());
+    report.problems.iter().map(ToString::to_string).collect()
+}
+
+#[test]
+fn check_holds_jpeg_sizes_to_features_json() {
+    let dir = edited_copy("features", "features.json", |f| {
+        let observation = &mut f["featuresDict"]["features"]["steps"]["sequence"]["feature"]["featuresDict"]
+            ["features"]["observation"]["featuresDict"]["features"];
+        observation["wrist_image_left"]["image"]["shape"]["dimensions"] =
+            serde_json::json!(["180", "320", "3"]);
+    });
+    let p = problems(dir.clone());
+    assert_eq!(p.len(), 2, "one per episode: {p:#?}");
+    assert!(
+        p[0].contains(
+            "droid-train.tfrecord-00000-of-00001, episode \"/droid_raw/1.0.1/IRIS/success/"
+        ) && p[0].contains(
+            "frame 0, field `steps/observation/wrist_image_left`: expected 320×180 pixels \
+             (the feature's shape), found 64×36"
+        ),
+        "{p:#?}"
+    );
+}
+
+#[test]
+fn check_holds_episode_counts_to_dataset_info_json() {
+    let dir = edited_copy("info", "dataset_info.json", |i| {
+        i["splits"][0]["shardLengths"] = serde_json::json!(["3"]);
+    });
+    let p = problems(dir.clone());
+    assert_eq!(
+        p,
+        [format!(
+            "{}: expected 3 episodes ({}, field `splits[0].shardLengths[0]`), found 2",
+            dir.join("droid-train.tfrecord-00000-of-00001").display(),
+            dir.join("dataset_info.json").display()
+        )]
+    );
+    let dir = edited_copy("info-count", "dataset_info.json", |i| {
+        i["splits"][0]["shardLengths"] = serde_json::json!(["2", "7"]);
+    });
+    let p = problems(dir);
+    assert!(
+        p.len() == 1 && p[0].contains("field `splits[0].shardLengths`: expected 1 entries"),
+        "{p:#?}"
+    );
 }

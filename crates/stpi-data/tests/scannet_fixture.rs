@@ -32,15 +32,24 @@ fn boxes_match_scanrefer_preprocessing() {
     assert_eq!(scene.boxes.len(), 2, "the wall is dropped");
     let chair = &scene.boxes[&0];
     assert_eq!((chair.label.as_str(), chair.nyu40), ("chair", 5));
-    assert!(close(chair.center, [8.5, 21.5, 0.5]) && close(chair.size, [1.0, 1.0, 1.0]));
-    // The shared segment 99 goes to the later group (table), widening it to x >= 2.5.
+    // The unit cube turned by the 3-4-5 alignment: 0.8 + 0.6 = 1.4 wide in x and y.
+    assert!(
+        close(chair.center, [10.3, 22.1, 0.5]) && close(chair.size, [1.4, 1.4, 1.0]),
+        "{chair:?}"
+    );
+    // The shared segment 99 goes to the later group (table): its vertex sets the low x'.
     let table = &scene.boxes[&1];
     assert!(
-        close(table.center, [8.5, 23.75, 0.25]),
+        close(table.center, [12.25, 23.6, 0.25]),
         "{:?}",
         table.center
     );
-    assert!(close(table.size, [1.0, 2.5, 0.5]), "{:?}", table.size);
+    assert!(close(table.size, [2.3, 2.0, 0.5]), "{:?}", table.size);
+    assert_eq!(
+        table.vertices.len(),
+        9,
+        "8 corners and the segment-99 vertex"
+    );
 }
 
 #[test]
@@ -52,6 +61,8 @@ fn non_finite_poses_are_skipped_and_boxes_go_to_camera_frame() {
         [0, 2]
     );
     assert_eq!(scene.skipped_frames, [1]);
+    // The box of the vertices, not of ScanRefer's turned box (1.96 × 1 × 1.96 for the chair,
+    // centred at (2.46, 0.25, 3.53) and 3.04 wide for the table).
     let (c, s) = scene.box_in_camera(0, 0).unwrap();
     assert!(
         close(c, [0.0, 0.0, 3.5]) && close(s, [1.0, 1.0, 1.0]),
@@ -85,6 +96,9 @@ fn samples_cover_visible_described_objects() {
         s.instruction,
         "this is a red chair. it is to the left of the table."
     );
+    // Frame 1 has a non-finite pose: the sample at position 1 is export frame 2 (`color/2.jpg`),
+    // while the window indexes the episode's finite-pose frames.
+    assert_eq!(s.frame, 2);
     assert_eq!(s.window_frames, [0, 1]);
     assert!(
         (s.timestamps[0] + 2.0 / 30.0).abs() < 1e-6,
@@ -97,6 +111,43 @@ fn samples_cover_visible_described_objects() {
     assert!(!p.duration_mask);
     assert!(!s.prompts[1].valid && !s.prompts[2].valid);
     assert_eq!(s.actions.step_mask, [false; 4]);
+}
+
+#[test]
+fn the_table_target_is_its_vertex_box_and_errors_name_frame_numbers() {
+    let ds = open();
+    let config = SampleConfig {
+        window: 1,
+        stride: 1,
+        prompts: 1,
+        horizon: 1,
+        action_dim: 32,
+    };
+    // Samples 4 and 5: the table description from positions 0 and 1 (frames 0 and 2).
+    let s = ds.sample(4, &config).unwrap();
+    assert_eq!(s.prompts[0].description, ds.descriptions[2].description);
+    let want = [2.25, 0.25, 3.5, 2.5, 0.5, 1.0];
+    for (got, want) in s.prompts[0].spatial.iter().zip(want) {
+        assert!((got - want).abs() < 1e-5, "{:?}", s.prompts[0].spatial);
+    }
+    let scene = &ds.scenes["scene0000_00"];
+    let wall = &ds.descriptions[3];
+    let e = scene
+        .sample(wall, 1, ds.config.fps, &config)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("episode \"scene0000_00\", frame 2, field `object_id`"),
+        "{e}"
+    );
+    let e = scene
+        .sample(wall, 2, ds.config.fps, &config)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("expected a frame position below 2, found 2"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -1,14 +1,21 @@
 //! AV1 in process: `rav1d` (a Rust port of dav1d, used through its dav1d-style API) decodes
 //! the samples that [`VideoFile`] demuxed. A frame is decoded starting from the sync sample
 //! before it; LeRobot encodes with a keyframe every 2 frames, so seeking is cheap.
+//!
+//! rav1d prints its diagnostics ("Error parsing frame header", …) to stderr unless it is given
+//! a logger. Each decoder here gets one that keeps them, and they become part of the error of
+//! the sample that caused them instead of stray lines beside the loader's output.
 
+use std::ffi::{c_char, c_uint, c_void};
 use std::ptr::NonNull;
+use std::sync::Mutex;
 
 use rav1d::include::dav1d::data::Dav1dData;
-use rav1d::include::dav1d::dav1d::{Dav1dContext, Dav1dSettings};
+use rav1d::include::dav1d::dav1d::{Dav1dContext, Dav1dLogger, Dav1dSettings};
 use rav1d::include::dav1d::headers::DAV1D_PIXEL_LAYOUT_I420;
 use rav1d::include::dav1d::picture::Dav1dPicture;
 use rav1d::src::lib as dav1d;
+use rav1d::src::send_sync_non_null::SendSyncNonNull;
 
 use super::VideoFile;
 use crate::error::{DataError, Location, Result};
@@ -70,13 +77,67 @@ fn decode_samples(video: &VideoFile, order: &[usize]) -> Result<Vec<RgbImage>> {
     Ok(out)
 }
 
+/// The bytes a decoder has logged since it last took a sample.
+type Log = Mutex<Vec<u8>>;
+
+/// rav1d's logger is a printf-style C callback, but rav1d calls it only from its own
+/// `fmt::Write` for `Dav1dLogger`: format "%c" and one byte, so a single fixed `c_uint` after
+/// the format is all there is to read. Stable Rust cannot define a variadic function, so this
+/// fixed-argument one is called through rav1d's variadic pointer type. That does what it says
+/// only where the C ABI passes a variadic integer exactly like a fixed one, which
+/// [`LOG_READABLE`] names; elsewhere the log is switched off instead of read.
+unsafe extern "C" fn log_byte(
+    cookie: Option<SendSyncNonNull<c_void>>,
+    _format: *const c_char,
+    byte: c_uint,
+) {
+    if let Some(cookie) = cookie {
+        // SAFETY: the cookie is the `Log` boxed in the `Decoder` whose context calls this, and
+        // the box is dropped only after the context is closed.
+        let cookie = cookie.cast::<Log>();
+        let log = unsafe { cookie.as_ref() };
+        // A poisoned lock only means a panic elsewhere mid-push; a byte more or less of a
+        // message is no reason to abort inside a C callback.
+        log.lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(byte as u8);
+    }
+}
+
+/// x86-64 (System V and Windows) and AArch64 outside Apple's platforms pass variadic integer
+/// arguments in the registers fixed ones use; Apple's AArch64 puts them on the stack.
+const LOG_READABLE: bool = cfg!(any(
+    target_arch = "x86_64",
+    all(target_arch = "aarch64", not(target_vendor = "apple"))
+));
+
+type LoggerCallback = unsafe extern "C" fn(Option<SendSyncNonNull<c_void>>, *const c_char, ...);
+
+fn logger(log: &Log) -> Dav1dLogger {
+    let fixed: unsafe extern "C" fn(Option<SendSyncNonNull<c_void>>, *const c_char, c_uint) =
+        log_byte;
+    // SAFETY: see `log_byte`: only the cookie, the format and one integer are ever passed, and
+    // only on targets where that call reaches `log_byte`'s parameters. Elsewhere `None` turns
+    // logging off, which rav1d supports.
+    unsafe {
+        let callback = std::mem::transmute::<_, LoggerCallback>(fixed);
+        match LOG_READABLE {
+            true => Dav1dLogger::new(Some(SendSyncNonNull::from_ref(log).cast()), Some(callback)),
+            false => Dav1dLogger::new(None, None),
+        }
+    }
+}
+
 /// A rav1d context configured for one frame in, one frame out.
 struct Decoder {
     ctx: Option<Dav1dContext>,
+    /// Declared after `ctx`, and boxed so that its address, the logger's cookie, stays put.
+    log: Box<Log>,
 }
 
 impl Decoder {
     fn new(at: &Location) -> Result<Self> {
+        let log = Box::new(Log::default());
         let mut settings = std::mem::MaybeUninit::<Dav1dSettings>::uninit();
         // SAFETY: dav1d_default_settings fully initialises the settings it is given.
         let mut settings = unsafe {
@@ -87,6 +148,7 @@ impl Decoder {
         // loader's own threads give the parallelism.
         settings.n_threads = 1;
         settings.max_frame_delay = 1;
+        settings.logger = logger(&log);
         let mut ctx: Option<Dav1dContext> = None;
         // SAFETY: both pointers come from live locals.
         let r = unsafe {
@@ -96,12 +158,28 @@ impl Decoder {
             )
         };
         match (r.0, ctx) {
-            (0, Some(_)) => Ok(Decoder { ctx }),
+            (0, Some(_)) => Ok(Decoder { ctx, log }),
             (code, _) => Err(DataError::malformed(
                 at.clone(),
                 "AV1 decoder",
                 format!("could not start (error {code})"),
             )),
+        }
+    }
+
+    /// What the decoder logged since the last call, as "; "-joined lines after a ": ", or
+    /// nothing.
+    fn take_log(&self) -> String {
+        let bytes = std::mem::take(&mut *self.log.lock().unwrap_or_else(|p| p.into_inner()));
+        let text = String::from_utf8_lossy(&bytes);
+        let lines: Vec<&str> = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect();
+        match lines.is_empty() {
+            true => String::new(),
+            false => format!(": {}", lines.join("; ")),
         }
     }
 
@@ -114,6 +192,8 @@ impl Decoder {
 
     /// Feeds one sample and returns the picture it completes, if any.
     fn decode(&mut self, at: &Location, sample: &[u8]) -> Result<Option<RgbImage>> {
+        // Lines logged for earlier samples that decoded belong to none of this one's errors.
+        self.take_log();
         let bad = |what: String| DataError::malformed(at.clone(), "AV1 stream", what);
         let mut data = Dav1dData::default();
         // SAFETY: dav1d_data_create allocates `sample.len()` bytes owned by `data`, which we
@@ -149,7 +229,7 @@ impl Decoder {
                 code => {
                     // SAFETY: `data` is ours to release.
                     unsafe { dav1d::dav1d_data_unref(Some(NonNull::from(&mut data))) };
-                    return Err(bad(format!("decoder error {code}")));
+                    return Err(bad(format!("decoder error {code}{}", self.take_log())));
                 }
             }
         }
@@ -174,7 +254,7 @@ impl Decoder {
             code => Err(DataError::malformed(
                 at.clone(),
                 "AV1 stream",
-                format!("decoder error {code}"),
+                format!("decoder error {code}{}", self.take_log()),
             )),
         }
     }
@@ -182,7 +262,7 @@ impl Decoder {
 
 impl Drop for Decoder {
     fn drop(&mut self) {
-        // SAFETY: closes the context opened in `new`, once.
+        // SAFETY: closes the context opened in `new`, once, before `log` is dropped.
         unsafe { dav1d::dav1d_close(Some(NonNull::from(&mut self.ctx))) };
     }
 }
@@ -239,4 +319,29 @@ fn picture_to_rgb(at: &Location, pic: &Dav1dPicture) -> Result<RgbImage> {
         height: h as u32,
         data,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_decoders_own_diagnostics_are_part_of_the_error() {
+        let at = Location::at("v.mp4").frame(3);
+        let mut decoder = Decoder::new(&at).unwrap();
+        // A sequence-header OBU (type 1, with a size field) of 2 bytes whose profile reads 7;
+        // AV1 has profiles 0–2.
+        let e = decoder
+            .decode(&at, &[0b0000_1010, 2, 0xff, 0xff])
+            .unwrap_err()
+            .to_string();
+        let expected = match LOG_READABLE {
+            true => {
+                "v.mp4, frame 3: malformed AV1 stream: decoder error -22: Error parsing sequence \
+                 header; Error parsing OBU data"
+            }
+            false => "v.mp4, frame 3: malformed AV1 stream: decoder error -22",
+        };
+        assert_eq!(e, expected);
+    }
 }
