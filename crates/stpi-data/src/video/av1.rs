@@ -112,15 +112,15 @@ const LOG_READABLE: bool = cfg!(any(
 ));
 
 type LoggerCallback = unsafe extern "C" fn(Option<SendSyncNonNull<c_void>>, *const c_char, ...);
+type FixedCallback = unsafe extern "C" fn(Option<SendSyncNonNull<c_void>>, *const c_char, c_uint);
 
 fn logger(log: &Log) -> Dav1dLogger {
-    let fixed: unsafe extern "C" fn(Option<SendSyncNonNull<c_void>>, *const c_char, c_uint) =
-        log_byte;
+    let fixed: FixedCallback = log_byte;
     // SAFETY: see `log_byte`: only the cookie, the format and one integer are ever passed, and
     // only on targets where that call reaches `log_byte`'s parameters. Elsewhere `None` turns
     // logging off, which rav1d supports.
     unsafe {
-        let callback = std::mem::transmute::<_, LoggerCallback>(fixed);
+        let callback = std::mem::transmute::<FixedCallback, LoggerCallback>(fixed);
         match LOG_READABLE {
             true => Dav1dLogger::new(Some(SendSyncNonNull::from_ref(log).cast()), Some(callback)),
             false => Dav1dLogger::new(None, None),
