@@ -92,9 +92,9 @@ unsafe extern "C" fn log_byte(
     byte: c_uint,
 ) {
     if let Some(cookie) = cookie {
+        let cookie = cookie.cast::<Log>();
         // SAFETY: the cookie is the `Log` boxed in the `Decoder` whose context calls this, and
         // the box is dropped only after the context is closed.
-        let cookie = cookie.cast::<Log>();
         let log = unsafe { cookie.as_ref() };
         // A poisoned lock only means a panic elsewhere mid-push; a byte more or less of a
         // message is no reason to abort inside a C callback.
