@@ -9,6 +9,7 @@ use indicatif::ProgressBar;
 
 use crate::config::SourceConfig;
 use crate::depth::{decode_depth_png, frames_depth};
+use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
 use crate::lerobot::info::Info;
@@ -19,6 +20,7 @@ use crate::scannet::ScanNetDataset;
 use crate::sidecar::SubtaskSidecar;
 use crate::source::EpisodeReader;
 use crate::subtasks::{SubtaskMode, missing_sidecar, whole_episode};
+use crate::tfds::{DATASET_INFO_FILE, DatasetInfo, FEATURES_FILE, Features};
 
 #[derive(Debug, Default)]
 pub struct Report {
@@ -85,7 +87,7 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
             path: path.to_path_buf(),
             weight: 1.0,
             sidecar: None,
-            subtasks: subtasks_for(&rlds_root(path)),
+            subtasks: subtasks_for(&crate::rlds::dataset_folder(path)),
             features: Default::default(),
         });
     }
@@ -115,14 +117,6 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
 
 /// The default sidecar, relative to an episode dataset's root.
 const SIDECAR: &str = "meta/subtasks.jsonl";
-
-/// An RLDS source's root: the shard folder, or the folder of a single shard.
-fn rlds_root(path: &Path) -> PathBuf {
-    match path.is_dir() {
-        true => path.to_path_buf(),
-        false => path.parent().unwrap_or(Path::new(".")).to_path_buf(),
-    }
-}
 
 /// A TOML basic string (JSON's escapes are TOML's for the text a feature key holds).
 fn quoted(text: &str) -> String {
@@ -251,13 +245,13 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
             report.mapping = mapping_lines(*subtasks, None);
             match RldsDataset::open(path, features.clone()) {
                 Ok(ds) => {
+                    let shapes = rlds_image_sizes(&ds, &mut report);
+                    check_shard_lengths(&ds, path.is_dir(), &mut report);
                     let refs = ds.records().collect();
-                    let sidecar = sidecar
-                        .clone()
-                        .unwrap_or_else(|| rlds_root(path).join(SIDECAR));
-                    let shapes = vec![None; ds.config.views.len()];
+                    let reader = EpisodeReader::Rlds(ds, refs);
+                    let sidecar = sidecar.clone().unwrap_or_else(|| reader.default_sidecar());
                     check_episodes(
-                        &EpisodeReader::Rlds(ds, refs),
+                        &reader,
                         (&sidecar, *subtasks),
                         &shapes,
                         progress,
@@ -351,7 +345,12 @@ fn check_episodes(
         }
         let all: Vec<usize> = (0..episode.len()).collect();
         for (view, shape) in episode.views.iter().zip(shapes) {
-            let at = Location::at(&episode.source)
+            // Video frames live in their MP4, the others in the episode's own file.
+            let file = match &view.frames {
+                FrameSource::Video { path, .. } => path,
+                FrameSource::Encoded(_) | FrameSource::Files(_) => &episode.source,
+            };
+            let at = Location::at(file)
                 .episode(episode.key.clone())
                 .field(view.name.clone());
             match frames_rgb(&view.frames, &at, &all) {
@@ -377,6 +376,55 @@ fn check_episodes(
                 }
             }
         }
+    }
+}
+
+/// The stored size of each view's JPEGs from `features.json`, where TFDS wrote one; a view it
+/// does not describe as an image is a problem and goes unchecked.
+fn rlds_image_sizes(ds: &RldsDataset, report: &mut Report) -> Vec<Option<(u32, u32)>> {
+    let unchecked = vec![None; ds.config.views.len()];
+    let path = ds.root.join(FEATURES_FILE);
+    if !path.exists() {
+        report.notes.push(format!(
+            "no {} beside the shards; image sizes not checked",
+            path.display()
+        ));
+        return unchecked;
+    }
+    let features = match Features::read(&path) {
+        Ok(f) => f,
+        Err(e) => {
+            report.problems.push(e);
+            return unchecked;
+        }
+    };
+    ds.config
+        .views
+        .iter()
+        .map(|view| {
+            features.image_size(view).unwrap_or_else(|e| {
+                report.problems.push(e);
+                None
+            })
+        })
+        .collect()
+}
+
+/// Episodes per shard against `dataset_info.json`'s `shardLengths`, where TFDS wrote one.
+fn check_shard_lengths(ds: &RldsDataset, all_shards: bool, report: &mut Report) {
+    let path = ds.root.join(DATASET_INFO_FILE);
+    if !path.exists() {
+        report.notes.push(format!(
+            "no {} beside the shards; episode counts not checked",
+            path.display()
+        ));
+        return;
+    }
+    match DatasetInfo::read(&path) {
+        Ok(info) => report
+            .problems
+            .extend(info.check_shards(&ds.shards, all_shards)),
+        Err(e) => report.problems.push(e),
     }
 }
 

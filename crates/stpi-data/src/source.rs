@@ -41,6 +41,12 @@ impl EpisodeReader {
         }
     }
 
+    /// Where the sub-task sidecar is unless a config names it (SPEC §5.1): one rule for
+    /// `check`, `sample` and training, whether a folder or a single RLDS shard was given.
+    pub fn default_sidecar(&self) -> PathBuf {
+        self.root().join("meta/subtasks.jsonl")
+    }
+
     pub fn count(&self) -> usize {
         match self {
             EpisodeReader::LeRobot(d) => d.episodes.len(),
@@ -98,7 +104,7 @@ impl EpisodeSource {
         let sidecar = match mode {
             SubtaskMode::Sidecar => {
                 let path =
-                    sidecar_path.unwrap_or_else(|| reader.root().join("meta/subtasks.jsonl"));
+                    sidecar_path.unwrap_or_else(|| reader.default_sidecar());
                 Some(read_sidecar(&path)?)
             }
             SubtaskMode::Episode => None,
