@@ -3,13 +3,14 @@
 use std::path::PathBuf;
 
 use indicatif::ProgressBar;
-use stpi_data::check::check;
+use stpi_data::check::{Mapping, check};
 use stpi_data::config::SourceConfig;
 use stpi_data::episode::FrameSource;
 use stpi_data::image_io::frames_rgb;
 use stpi_data::rlds::{RldsConfig, RldsDataset};
 use stpi_data::sample::{SampleConfig, assemble};
 use stpi_data::sidecar::SubtaskSidecar;
+use stpi_data::subtasks::SubtaskMode;
 use stpi_data::{EpisodeKey, Location};
 
 fn datasets() -> PathBuf {
@@ -103,6 +104,7 @@ fn a_single_shard_finds_the_sidecar_of_its_folder_in_sample_as_in_check() {
         path,
         weight: 1.0,
         sidecar: None,
+        subtasks: SubtaskMode::Sidecar,
         features: RldsConfig::default(),
     };
     let folder = source(droid()).open().unwrap();
@@ -110,7 +112,7 @@ fn a_single_shard_finds_the_sidecar_of_its_folder_in_sample_as_in_check() {
     assert_eq!(single.root(), droid());
     assert_eq!(single.len(), folder.len());
     assert_eq!(single.len(), 13, "8 + 5 frames, all covered by sub-tasks");
-    let report = check(&source(shard()), &ProgressBar::hidden());
+    let report = check(&source(shard()), Mapping::Config, &ProgressBar::hidden());
     assert!(report.problems.is_empty(), "{:#?}", report.problems);
     assert_eq!(report.samples, single.len());
 }
@@ -140,9 +142,10 @@ fn problems(path: PathBuf) -> Vec<String> {
         path,
         weight: 1.0,
         sidecar: None,
+        subtasks: SubtaskMode::Sidecar,
         features: RldsConfig::default(),
     };
-    let report = check(&source, &ProgressBar::hidden());
+    let report = check(&source, Mapping::Config, &ProgressBar::hidden());
     report.problems.iter().map(ToString::to_string).collect()
 }
 
