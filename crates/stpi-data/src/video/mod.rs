@@ -65,6 +65,42 @@ fn catch<T>(at: &Location, what: &'static str, f: impl FnOnce() -> Result<T>) ->
     })
 }
 
+/// A reader that fails once it has passed `left` bytes up. re_mp4 loops forever on a child box
+/// whose size is below its own 8-byte header: it seeks back to that header and reads it again.
+/// Each turn of such a loop refills the `BufReader` above this one, while a real demux reads
+/// `moov` once and seeks past `mdat`, so a budget of twice the file plus slack for those
+/// refills turns the hang into an error and never stops a real file.
+struct ReadBudget<R> {
+    inner: R,
+    left: u64,
+}
+
+impl<R> ReadBudget<R> {
+    fn new(inner: R, file_size: u64) -> Self {
+        let left = file_size.saturating_mul(2).saturating_add(64 << 20);
+        ReadBudget { inner, left }
+    }
+}
+
+impl<R: Read> Read for ReadBudget<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            return Err(std::io::Error::other(
+                "the demuxer read far more than the file holds: a box smaller than its header loops it",
+            ));
+        }
+        let n = self.inner.read(buf)?;
+        self.left = self.left.saturating_sub(n as u64);
+        Ok(n)
+    }
+}
+
+impl<R: Seek> Seek for ReadBudget<R> {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.inner.seek(pos)
+    }
+}
+
 /// The index in the sorted `times` nearest to `t`, if it lies within [`TOLERANCE_S`].
 fn nearest(times: &[f64], t: f64) -> Option<usize> {
     let i = times.partition_point(|&s| s < t);
@@ -85,7 +121,7 @@ impl VideoFile {
             .map_err(|e| DataError::io(at.clone(), e))?
             .len();
         let (codec, samples, width, height) = catch(&at, "MP4", || {
-            let mp4 = re_mp4::Mp4::read(BufReader::new(&file), size)
+            let mp4 = re_mp4::Mp4::read(BufReader::new(ReadBudget::new(&file, size)), size)
                 .map_err(|e| DataError::malformed(at.clone(), "MP4", e))?;
             let track = mp4
                 .tracks()
