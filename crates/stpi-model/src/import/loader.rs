@@ -164,14 +164,16 @@ impl Filler<'_> {
             return Ok(None);
         };
         let (mut values, mut shape) = self.checkpoint.read_f32(&source.key)?;
-        if let Some((part, parts)) = source.rows {
-            let rows = shape.first().copied().unwrap_or(0);
-            if rows % parts == 0 {
-                let per_row: usize = shape[1..].iter().product();
-                let block = rows / parts;
-                values = values[part * block * per_row..(part + 1) * block * per_row].to_vec();
-                shape[0] = block;
-            }
+        // A scalar has no rows to split (it used to panic on `shape[1..]`); left whole, it
+        // fails the shape check below like any tensor whose rows do not divide.
+        if let Some((part, parts)) = source.rows
+            && let Some((&rows, rest)) = shape.split_first()
+            && rows % parts == 0
+        {
+            let per_row: usize = rest.iter().product();
+            let block = rows / parts;
+            values = values[part * block * per_row..(part + 1) * block * per_row].to_vec();
+            shape[0] = block;
         }
         if super::is_linear_weight(&self.containers, &self.path) && shape.len() == 2 {
             values = transpose(&values, shape[0], shape[1]);
