@@ -49,7 +49,8 @@ run() {
     local target=$1 corpus=fuzz/corpus/$1
     mkdir -p "$corpus" "fuzz/artifacts/$target"
     # Named after their paths: several fixtures share a file name (info.json, episode_000000.mp4).
-    grep -E "^$target[[:space:]]" fuzz/seeds.txt | awk '{print $2}' | while read -r seed; do
+    # `|| true`: a target may have no listed fixtures, only fuzz/seeds/<target>/.
+    { grep -E "^$target[[:space:]]" fuzz/seeds.txt || true; } | awk '{print $2}' | while read -r seed; do
         cp "$seed" "$corpus/${seed//\//_}"
     done
     for extra in fuzz/seeds/"$target" fuzz/regressions/"$target"; do
