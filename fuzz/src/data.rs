@@ -20,7 +20,13 @@ type Result = std::result::Result<(), DataError>;
 /// The first error of `results`, after running them all (the readers report per record or per
 /// frame; a fuzzer should reach the later ones too).
 fn first_error(results: impl Iterator<Item = Result>) -> Result {
-    results.fold(Ok(()), |first, r| first.and(r))
+    let mut first = Ok(());
+    for result in results {
+        if first.is_ok() {
+            first = result;
+        }
+    }
+    first
 }
 
 /// A DROID RLDS shard: every record indexed, read and turned into an episode, as
