@@ -5,7 +5,9 @@
 //! `trainer.json`, `config.toml`, `norm_stats.json` and `SHA256SUMS` (checkable with
 //! `sha256sum -c`). Everything is written into `.tmp-step-…`, each file fsynced, `SHA256SUMS`
 //! last, the folder fsynced and renamed into place; only then is `latest` replaced (write,
-//! fsync, rename). A kill at any moment leaves `latest` naming a complete checkpoint.
+//! fsync, rename). Saving a step that already exists swaps the new copy in with one atomic
+//! exchange. A kill at any moment leaves `latest` naming a complete checkpoint, and retention
+//! never removes the one `latest` names.
 
 use std::fs::{self, File};
 use std::io::Write;
@@ -22,7 +24,7 @@ pub const CONFIG: &str = "config.toml";
 pub const NORM_STATS: &str = "norm_stats.json";
 pub const SUMS: &str = "SHA256SUMS";
 const FILES: [&str; 5] = [MODEL, OPTIMIZER, TRAINER, CONFIG, NORM_STATS];
-const LATEST: &str = "latest";
+pub const LATEST: &str = "latest";
 
 /// Fault injection for the crash-safety test: `<step>:<file>` stops the save of that step
 /// after writing that file (for ten minutes), so that a real SIGKILL lands inside it.
@@ -63,6 +65,32 @@ pub enum CheckpointError {
         path.display()
     )]
     Damaged { path: PathBuf, message: String },
+    /// `latest` is missing, empty, not a step name, or names a folder that does not exist.
+    #[error("{} {why}, so it names no checkpoint to resume from", path.display())]
+    NoLatest { path: PathBuf, why: String },
+    #[error(
+        "{}: saving the checkpoint failed: {message}; {}",
+        path.display(),
+        space(*needed, *free)
+    )]
+    SaveFailed {
+        path: PathBuf,
+        message: String,
+        needed: u64,
+        /// What `statvfs` reports available to this user; `None` when it cannot tell.
+        free: Option<u64>,
+    },
+}
+
+/// The part of a failed save's message that tells whether the disk is the cause.
+fn space(needed: u64, free: Option<u64>) -> String {
+    let bytes = |n: u64| format!("{n} bytes ({:.1} MiB)", n as f64 / (1024.0 * 1024.0));
+    let free = free.map_or("an unknown amount".into(), bytes);
+    format!(
+        "a checkpoint needs about {}, and {free} is free on that filesystem; the partial copy \
+         was removed and `{LATEST}` is unchanged",
+        bytes(needed)
+    )
 }
 
 fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
@@ -88,6 +116,8 @@ pub struct Contents<'a> {
     pub trainer: &'a TrainerState,
     pub config_toml: &'a str,
     pub norm_stats_json: &'a str,
+    /// About how many bytes the checkpoint takes, for the message when a save fails.
+    pub size: u64,
 }
 
 pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
@@ -100,6 +130,40 @@ pub fn step_name(step: u64) -> String {
 
 fn step_of(name: &str) -> Option<u64> {
     name.strip_prefix("step-")?.parse().ok()
+}
+
+/// Steps of the `step-*` folders in `run_dir`, oldest first, complete or not.
+pub fn steps(run_dir: &Path) -> Result<Vec<u64>, CheckpointError> {
+    let root = checkpoints_dir(run_dir);
+    let mut steps = Vec::new();
+    let entries = match fs::read_dir(&root) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(steps),
+        Err(e) => return Err(io(&root, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| io(&root, e))?;
+        if let Some(step) = step_of(&entry.file_name().to_string_lossy())
+            && entry.path().is_dir()
+        {
+            steps.push(step);
+        }
+    }
+    steps.sort_unstable();
+    Ok(steps)
+}
+
+/// The newest checkpoint in `run_dir` whose files match their checksums, whatever `latest`
+/// says.
+pub fn newest_verified(run_dir: &Path) -> Result<Option<PathBuf>, CheckpointError> {
+    let root = checkpoints_dir(run_dir);
+    for step in steps(run_dir)?.into_iter().rev() {
+        let dir = root.join(step_name(step));
+        if verify(&dir).is_ok() {
+            return Ok(Some(dir));
+        }
+    }
+    Ok(None)
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -150,11 +214,41 @@ pub fn save(
     fs::create_dir_all(&root).map_err(|e| io(&root, e))?;
     let name = step_name(contents.trainer.step);
     let tmp = root.join(format!(".tmp-{name}-{}", std::process::id()));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| io(&tmp, e))?;
+    if let Err(e) = write_into(&tmp, contents) {
+        // Left behind, the partial copy would hold the space the next attempt needs.
+        let _ = fs::remove_dir_all(&tmp);
+        let (path, message) = match e {
+            CheckpointError::Io { path, message } => (path, message),
+            other => (tmp.clone(), other.to_string()),
+        };
+        return Err(CheckpointError::SaveFailed {
+            path,
+            message,
+            needed: contents.size,
+            free: rustix::fs::statvfs(root.as_path())
+                .ok()
+                .map(|s| s.f_bavail * s.f_frsize),
+        });
     }
-    fs::create_dir(&tmp).map_err(|e| io(&tmp, e))?;
 
+    let dir = root.join(&name);
+    if dir.exists() {
+        replace(&root, &tmp, &name)?;
+    } else {
+        fs::rename(&tmp, &dir).map_err(|e| io(&dir, e))?;
+    }
+    sync(&root)?;
+    point_latest_at(run_dir, &name)?;
+    prune(&root, retention, &name)?;
+    Ok(dir)
+}
+
+/// Every file of the checkpoint, fsynced, into the new folder `tmp`.
+fn write_into(tmp: &Path, contents: &Contents) -> Result<(), CheckpointError> {
+    if tmp.exists() {
+        fs::remove_dir_all(tmp).map_err(|e| io(tmp, e))?;
+    }
+    fs::create_dir(tmp).map_err(|e| io(tmp, e))?;
     let model = tmp.join(MODEL);
     (contents.write_model)(&model).map_err(|e| io(&model, e))?;
     sync(&model)?;
@@ -171,43 +265,87 @@ pub fn save(
         sums += &format!("{}  {file}\n", sha256_file(&tmp.join(file))?);
     }
     write_synced(&tmp.join(SUMS), sums.as_bytes())?;
-    sync(&tmp)?;
+    sync(tmp)
+}
 
-    let dir = root.join(&name);
-    if dir.exists() {
-        // The same step saved again (a resumed run re-saving its start): the new copy replaces
-        // it only once it is complete.
-        let old = root.join(format!(".old-{name}-{}", std::process::id()));
-        fs::rename(&dir, &old).map_err(|e| io(&dir, e))?;
-        fs::rename(&tmp, &dir).map_err(|e| io(&dir, e))?;
-        fs::remove_dir_all(&old).map_err(|e| io(&old, e))?;
-    } else {
-        fs::rename(&tmp, &dir).map_err(|e| io(&dir, e))?;
+/// Puts the complete copy `tmp` in place of the existing checkpoint `name` of the same step
+/// (the one `latest` may name) without a moment where that folder is missing.
+fn replace(root: &Path, tmp: &Path, name: &str) -> Result<(), CheckpointError> {
+    use rustix::fs::{CWD, RenameFlags, renameat_with};
+    use rustix::io::Errno;
+    let dir = root.join(name);
+    match renameat_with(CWD, tmp, CWD, dir.as_path(), RenameFlags::EXCHANGE) {
+        // `tmp` now holds the old copy.
+        Ok(()) => return fs::remove_dir_all(tmp).map_err(|e| io(tmp, e)),
+        Err(e) if ![Errno::INVAL, Errno::NOSYS, Errno::NOTSUP].contains(&e) => {
+            return Err(io(&dir, e));
+        }
+        // The filesystem cannot exchange (NFS, some FUSE): two renames, with a window that
+        // `remove_leftovers` repairs if a kill lands in it.
+        Err(_) => {}
     }
-    sync(&root)?;
+    let old = root.join(format!(".old-{name}-{}", std::process::id()));
+    fs::rename(&dir, &old).map_err(|e| io(&dir, e))?;
+    fs::rename(tmp, &dir).map_err(|e| io(&dir, e))?;
+    fs::remove_dir_all(&old).map_err(|e| io(&old, e))
+}
 
+/// Makes `latest` name the checkpoint `name` (write aside, fsync, rename).
+pub fn point_latest_at(run_dir: &Path, name: &str) -> Result<(), CheckpointError> {
+    let root = checkpoints_dir(run_dir);
     let latest_tmp = root.join(format!(".{LATEST}.tmp"));
     write_synced(&latest_tmp, format!("{name}\n").as_bytes())?;
     fs::rename(&latest_tmp, root.join(LATEST)).map_err(|e| io(&root.join(LATEST), e))?;
-    sync(&root)?;
-
-    prune(&root, retention)?;
-    Ok(dir)
+    sync(&root)
 }
 
-/// Removes checkpoints outside `retention`, and the leftovers of interrupted saves.
-fn prune(root: &Path, retention: Retention) -> Result<(), CheckpointError> {
-    let mut steps = Vec::new();
-    for entry in fs::read_dir(root).map_err(|e| io(root, e))? {
-        let entry = entry.map_err(|e| io(root, e))?;
-        let name = entry.file_name().to_string_lossy().to_string();
-        if name.starts_with(".tmp-") || name.starts_with(".old-") {
-            fs::remove_dir_all(entry.path()).map_err(|e| io(&entry.path(), e))?;
-        } else if let Some(step) = step_of(&name) {
-            steps.push(step);
-        }
+/// Removes `latest` (a run resumed from another folder's checkpoint has none of its own yet).
+pub fn remove_latest(run_dir: &Path) -> Result<(), CheckpointError> {
+    let path = checkpoints_dir(run_dir).join(LATEST);
+    match fs::remove_file(&path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io(&path, e)),
+        _ => Ok(()),
     }
-    steps.sort_unstable();
+}
+
+/// Removes what interrupted or failed saves left in `run_dir` and returns how many: partial
+/// `.tmp-*` copies, and the old copies of re-saved steps, except one whose step folder is
+/// missing (a kill between the two renames of [`replace`]), which is put back.
+pub fn remove_leftovers(run_dir: &Path) -> Result<usize, CheckpointError> {
+    let root = checkpoints_dir(run_dir);
+    let entries = match fs::read_dir(&root) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(io(&root, e)),
+    };
+    let mut removed = 0;
+    for entry in entries {
+        let entry = entry.map_err(|e| io(&root, e))?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        let path = entry.path();
+        if let Some(old) = name.strip_prefix(".old-") {
+            let step_dir = old.rsplit_once('-').map(|(step, _pid)| root.join(step));
+            if let Some(step_dir) = step_dir.filter(|d| !d.exists()) {
+                fs::rename(&path, &step_dir).map_err(|e| io(&path, e))?;
+                continue;
+            }
+        } else if !name.starts_with(".tmp-") {
+            continue;
+        }
+        fs::remove_dir_all(&path).map_err(|e| io(&path, e))?;
+        removed += 1;
+    }
+    Ok(removed)
+}
+
+/// Removes checkpoints outside `retention`, never `latest` (the one just saved), and the
+/// leftovers of interrupted saves.
+fn prune(root: &Path, retention: Retention, latest: &str) -> Result<(), CheckpointError> {
+    let run_dir = root
+        .parent()
+        .expect("checkpoints/ is inside the run folder");
+    remove_leftovers(run_dir)?;
+    let steps = steps(run_dir)?;
     let newest: Vec<u64> = steps
         .iter()
         .rev()
@@ -216,32 +354,44 @@ fn prune(root: &Path, retention: Retention) -> Result<(), CheckpointError> {
         .collect();
     for step in steps {
         let milestone = retention.keep_every > 0 && step.is_multiple_of(retention.keep_every);
-        if !newest.contains(&step) && !milestone {
-            let dir = root.join(step_name(step));
+        let name = step_name(step);
+        if !newest.contains(&step) && !milestone && name != latest {
+            let dir = root.join(name);
             fs::remove_dir_all(&dir).map_err(|e| io(&dir, e))?;
         }
     }
     Ok(())
 }
 
-/// The checkpoint `latest` names in `run_dir`.
+/// The checkpoint `latest` names in `run_dir`, which exists (complete or not: see [`verify`]).
 pub fn latest(run_dir: &Path) -> Result<PathBuf, CheckpointError> {
     let root = checkpoints_dir(run_dir);
     let path = root.join(LATEST);
-    let name = fs::read_to_string(&path).map_err(|e| {
-        io(
-            &path,
-            format!("{e}; no checkpoint to resume from (has this run saved one?)"),
-        )
-    })?;
+    let no_latest = |why: String| CheckpointError::NoLatest {
+        path: path.clone(),
+        why,
+    };
+    let name = match fs::read_to_string(&path) {
+        Ok(name) => name,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(no_latest("does not exist".into()));
+        }
+        Err(e) => return Err(io(&path, e)),
+    };
     let name = name.trim();
-    if step_of(name).is_none() {
-        return Err(CheckpointError::Damaged {
-            path,
-            message: format!("expected a step-NNNNNNNN name, found {name:?}"),
-        });
+    if name.is_empty() {
+        return Err(no_latest("is empty".into()));
     }
-    Ok(root.join(name))
+    if step_of(name).is_none() {
+        return Err(no_latest(format!(
+            "holds {name:?}, not a step-NNNNNNNN name"
+        )));
+    }
+    let dir = root.join(name);
+    if !dir.is_dir() {
+        return Err(no_latest(format!("names {name}, which does not exist")));
+    }
+    Ok(dir)
 }
 
 /// Checks every file of the checkpoint at `dir` against `SHA256SUMS`.
@@ -318,21 +468,40 @@ mod tests {
         }
     }
 
-    fn save_step(run: &Path, step: u64, retention: Retention) -> PathBuf {
+    fn save_with(
+        run: &Path,
+        step: u64,
+        retention: Retention,
+        write_model: &dyn Fn(&Path) -> Result<(), String>,
+    ) -> Result<PathBuf, CheckpointError> {
         let write = |p: &Path| fs::write(p, b"weights").map_err(|e| e.to_string());
         let trainer = state(step);
         save(
             run,
             &Contents {
-                write_model: &write,
+                write_model,
                 write_optimizer: &write,
                 trainer: &trainer,
                 config_toml: "stage = \"1\"\n",
                 norm_stats_json: "{}",
+                size: 1 << 20,
             },
             retention,
         )
-        .unwrap()
+    }
+
+    fn save_step(run: &Path, step: u64, retention: Retention) -> PathBuf {
+        let write = |p: &Path| fs::write(p, b"weights").map_err(|e| e.to_string());
+        save_with(run, step, retention, &write).unwrap()
+    }
+
+    fn names(run: &Path) -> Vec<String> {
+        let mut names: Vec<String> = fs::read_dir(checkpoints_dir(run))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        names.sort();
+        names
     }
 
     fn scratch(name: &str) -> PathBuf {
@@ -351,13 +520,8 @@ mod tests {
         for step in 1..=9 {
             save_step(&run, step, keep);
         }
-        let mut names: Vec<String> = fs::read_dir(checkpoints_dir(&run))
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-            .collect();
-        names.sort();
         assert_eq!(
-            names,
+            names(&run),
             ["latest", "step-00000004", "step-00000008", "step-00000009"]
         );
         let dir = latest(&run).unwrap();
@@ -401,6 +565,145 @@ mod tests {
         assert!(latest(&run).unwrap().ends_with("step-00000001"));
         save_step(&run, 3, keep);
         assert!(!stale.exists());
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn the_checkpoint_latest_names_is_never_pruned() {
+        let run = scratch("never-pruned");
+        let keep = Retention {
+            keep_last: 2,
+            keep_every: 0,
+        };
+        for step in 10..=12 {
+            save_step(&run, step, keep);
+        }
+        // Ranked by step, the newest two are 11 and 12; the one just saved stays anyway.
+        let dir = save_step(&run, 9, keep);
+        assert!(dir.is_dir());
+        assert_eq!(latest(&run).unwrap(), dir);
+        verify(&dir).unwrap();
+        assert_eq!(
+            names(&run),
+            ["latest", "step-00000009", "step-00000011", "step-00000012"]
+        );
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn latest_that_names_nothing_says_why() {
+        let run = scratch("latest-why");
+        let keep = Retention {
+            keep_last: 3,
+            keep_every: 0,
+        };
+        save_step(&run, 4, keep);
+        let file = checkpoints_dir(&run).join(LATEST);
+        for (text, why) in [
+            ("", "is empty"),
+            ("garbage\n", "holds \"garbage\", not a step-NNNNNNNN name"),
+            (
+                "step-00000012\n",
+                "names step-00000012, which does not exist",
+            ),
+        ] {
+            fs::write(&file, text).unwrap();
+            let e = latest(&run).unwrap_err().to_string();
+            assert!(e.contains(why) && e.contains("latest"), "{e}");
+        }
+        fs::remove_file(&file).unwrap();
+        let e = latest(&run).unwrap_err().to_string();
+        assert!(e.contains("does not exist"), "{e}");
+        fs::write(
+            checkpoints_dir(&run).join("step-00000004").join(MODEL),
+            b"bad",
+        )
+        .unwrap();
+        save_step(&run, 2, keep);
+        // Step 4 fails its checksums: the newest that verifies is 2.
+        assert!(
+            newest_verified(&run)
+                .unwrap()
+                .unwrap()
+                .ends_with("step-00000002")
+        );
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn a_failed_save_removes_its_partial_copy_and_reports_the_space() {
+        let run = scratch("failed-save");
+        let keep = Retention {
+            keep_last: 3,
+            keep_every: 0,
+        };
+        save_step(&run, 1, keep);
+        let full = |p: &Path| -> Result<(), String> {
+            fs::write(p, b"half").unwrap();
+            Err("No space left on device (os error 28)".to_string())
+        };
+        for _ in 0..2 {
+            let e = save_with(&run, 2, keep, &full).unwrap_err().to_string();
+            assert!(
+                e.contains("model.safetensors")
+                    && e.contains("No space left")
+                    && e.contains("needs about 1048576 bytes (1.0 MiB)")
+                    && e.contains("bytes")
+                    && e.contains("is free on that filesystem"),
+                "{e}"
+            );
+            assert_eq!(names(&run), ["latest", "step-00000001"]);
+        }
+        assert!(latest(&run).unwrap().ends_with("step-00000001"));
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn leftovers_are_removed_and_an_old_copy_whose_step_is_missing_is_put_back() {
+        let run = scratch("leftovers");
+        let keep = Retention {
+            keep_last: 3,
+            keep_every: 0,
+        };
+        let dir = save_step(&run, 5, keep);
+        let root = checkpoints_dir(&run);
+        // A kill between the two renames of a re-save on a filesystem without exchange.
+        fs::rename(&dir, root.join(".old-step-00000005-77")).unwrap();
+        for stale in [".tmp-step-00000006-1", ".tmp-step-00000006-2"] {
+            fs::create_dir(root.join(stale)).unwrap();
+            fs::write(root.join(stale).join(MODEL), b"half").unwrap();
+        }
+        assert_eq!(remove_leftovers(&run).unwrap(), 2);
+        assert_eq!(names(&run), ["latest", "step-00000005"]);
+        verify(&latest(&run).unwrap()).unwrap();
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn re_saving_the_step_latest_names_never_leaves_it_naming_nothing() {
+        let run = scratch("resave");
+        let keep = Retention {
+            keep_last: 3,
+            keep_every: 0,
+        };
+        save_step(&run, 7, keep);
+        let done = std::sync::atomic::AtomicBool::new(false);
+        let gaps = std::thread::scope(|scope| {
+            let watcher = scope.spawn(|| {
+                let mut gaps = 0;
+                while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                    gaps += usize::from(!latest(&run).is_ok_and(|d| d.join(SUMS).exists()));
+                }
+                gaps
+            });
+            for _ in 0..300 {
+                save_step(&run, 7, keep);
+            }
+            done.store(true, std::sync::atomic::Ordering::Relaxed);
+            watcher.join().unwrap()
+        });
+        assert_eq!(gaps, 0, "latest named a missing checkpoint {gaps} time(s)");
+        assert_eq!(names(&run), ["latest", "step-00000007"]);
         fs::remove_dir_all(&run).unwrap();
     }
 }

@@ -4,8 +4,8 @@
 //!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
 //!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
-//!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`metrics`] (`metrics.jsonl`),
-//!   [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
+//!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
+//!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`table`] (the per-group parameter table), [`trained`] (a checkpoint opened as a model);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
@@ -26,6 +26,7 @@ pub mod objective;
 pub mod optimizer;
 pub mod policy;
 pub mod replicas;
+pub mod run_folder;
 pub mod schedule;
 pub mod setup;
 pub mod stage;

@@ -1,8 +1,8 @@
 //! `metrics.jsonl`: one JSON line per optimizer step with every loss component, the learning
 //! rate, the gradient norm and the throughput. A resumed run first drops the lines of steps
 //! after its checkpoint (written before the interruption, and about to be redone), so the file
-//! always reads as one uninterrupted run.
-
+//! always reads as one uninterrupted run. The shortened file is written aside and renamed over
+//! the old one, so a kill during a resume never loses the lines that were kept.
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -46,22 +46,35 @@ pub struct MetricsLog {
 impl MetricsLog {
     /// Opens `path` for appending, keeping only lines with `step <= keep_through`.
     pub fn open(path: &Path, keep_through: u64) -> std::io::Result<Self> {
-        let kept: Vec<String> = match File::open(path) {
-            Ok(file) => BufReader::new(file)
-                .lines()
-                .map_while(Result::ok)
-                .filter(|line| {
-                    serde_json::from_str::<StepMetrics>(line).is_ok_and(|m| m.step <= keep_through)
-                })
-                .collect(),
-            Err(_) => Vec::new(),
-        };
-        let mut file = File::create(path)?;
-        for line in kept {
-            writeln!(file, "{line}")?;
+        let (mut kept, mut dropped) = (Vec::new(), false);
+        match File::open(path) {
+            Ok(file) => {
+                // A line cut short by a kill does not parse, and is dropped like the lines of
+                // later steps; so is everything after bytes that are not text.
+                for line in BufReader::new(file).lines() {
+                    let Ok(line) = line else {
+                        dropped = true;
+                        break;
+                    };
+                    match serde_json::from_str::<StepMetrics>(&line) {
+                        Ok(m) if m.step <= keep_through => kept.push(line),
+                        _ => dropped = true,
+                    }
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
         }
-        file.flush()?;
-        let file = OpenOptions::new().append(true).open(path)?;
+        if dropped {
+            let tmp = path.with_extension("jsonl.tmp");
+            let mut file = File::create(&tmp)?;
+            for line in kept {
+                writeln!(file, "{line}")?;
+            }
+            file.sync_all()?;
+            std::fs::rename(&tmp, path)?;
+        }
+        let file = OpenOptions::new().create(true).append(true).open(path)?;
         Ok(MetricsLog {
             path: path.to_path_buf(),
             file,
@@ -141,4 +154,38 @@ pub fn read(path: &Path) -> std::io::Result<Vec<StepMetrics>> {
                 .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Read;
+
+    fn line(step: u64) -> String {
+        let m = LossSums::default().metrics(step, "1", 1e-3, 0.5, 10.0, false);
+        serde_json::to_string(&m).unwrap()
+    }
+
+    #[test]
+    fn a_resume_rewrites_the_file_aside_never_in_place() {
+        let dir = std::env::temp_dir().join(format!("stpi-metrics-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.jsonl");
+        let original = format!("{}\n{}\n{}\n{{\"step\": 4, \"lo", line(1), line(2), line(3));
+        std::fs::write(&path, &original).unwrap();
+        // Whoever still has the old file open (a kill mid-rewrite, a `tail -f`) keeps every line.
+        let mut before = File::open(&path).unwrap();
+
+        let mut log = MetricsLog::open(&path, 2).unwrap();
+        let mut seen = String::new();
+        before.read_to_string(&mut seen).unwrap();
+        assert_eq!(seen, original);
+        log.write(&LossSums::default().metrics(3, "1", 1e-3, 0.5, 10.0, false))
+            .unwrap();
+        let steps: Vec<u64> = read(&path).unwrap().iter().map(|m| m.step).collect();
+        assert_eq!(steps, [1, 2, 3]);
+        assert!(!dir.join("metrics.jsonl.tmp").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -85,6 +85,17 @@ impl AdamW {
         self.len() == 0
     }
 
+    /// Bytes of moments `save` writes: two f32 per element of every parameter with state.
+    pub fn state_bytes(&self) -> u64 {
+        let device: usize = self
+            .state
+            .values()
+            .map(|m| m.exp_avg.shape().num_elements())
+            .sum();
+        let host: usize = self.host.values().map(|m| m.exp_avg.len()).sum();
+        8 * (device + host) as u64
+    }
+
     /// Paths with optimizer state, sorted.
     pub fn paths(&self) -> Vec<String> {
         let mut paths: Vec<String> = self.state.keys().chain(self.host.keys()).cloned().collect();

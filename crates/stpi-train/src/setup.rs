@@ -21,6 +21,7 @@ use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, StageNumber, TrainConfig, model_config};
 use crate::optimizer::AdamW;
+use crate::run_folder;
 use crate::train::{ResumeFrom, TrainError, TrainOptions, refused};
 use crate::trained::{Trained, load_native};
 
@@ -109,12 +110,12 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     }
     let resumed = match &options.resume {
         None => {
-            start_fresh(&run_dir, options.restart)?;
+            run_folder::claim_fresh(&run_dir, options.restart)?;
             None
         }
         Some(from) => {
             let dir = match from {
-                ResumeFrom::Latest => checkpoint::latest(&run_dir)?,
+                ResumeFrom::Latest => run_folder::resume_point(&run_dir)?,
                 ResumeFrom::Dir(dir) => dir.clone(),
             };
             let state = checkpoint::read_state(&dir)?;
@@ -192,6 +193,9 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         path: run_dir.clone(),
         message: e.to_string(),
     })?;
+    if let Some((dir, state)) = &resumed {
+        run_folder::claim_for_resume(&run_dir, dir, state.step)?;
+    }
     let setup = Setup {
         norm_stats_json: serde_json::to_string_pretty(&norm_stats).expect("plain data serialises"),
         stage,
@@ -208,37 +212,6 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         loaded,
     };
     Ok((setup, model))
-}
-
-/// A new run must not silently overwrite another one's checkpoints: it refuses a run folder
-/// that holds one, unless `restart` clears it.
-fn start_fresh(run_dir: &Path, restart: bool) -> Result<(), TrainError> {
-    let Ok(existing) = checkpoint::latest(run_dir) else {
-        return Ok(());
-    };
-    if !restart {
-        return Err(refused(format!(
-            "{} already holds a run (latest checkpoint {}); continue it with --resume, start \
-             over with --restart (deletes its checkpoints), or choose another --run-dir",
-            run_dir.display(),
-            existing.display()
-        )));
-    }
-    let io = |path: PathBuf| {
-        move |e: std::io::Error| TrainError::Io {
-            path,
-            message: e.to_string(),
-        }
-    };
-    let checkpoints = checkpoint::checkpoints_dir(run_dir);
-    std::fs::remove_dir_all(&checkpoints).map_err(io(checkpoints.clone()))?;
-    for file in ["metrics.jsonl", "loss.png"] {
-        let path = run_dir.join(file);
-        if path.exists() {
-            std::fs::remove_file(&path).map_err(io(path.clone()))?;
-        }
-    }
-    Ok(())
 }
 
 /// Initialises every lazy parameter now, in module order. Left lazy, a parameter would draw its

@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use burn::module::Module;
 use burn::optim::GradientsAccumulator;
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -331,6 +332,11 @@ fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
     let config = &run.config().checkpoint;
     let write_model = |p: &Path| save_safetensors(model, p, "", None).map_err(|e| e.to_string());
     let write_optimizer = |p: &Path| run.optim.save(p).map_err(|e| e.to_string());
+    // The trainer holds every parameter in f32; safetensors headers and trainer.json add a few
+    // KB at most.
+    let size = 4 * model.num_params() as u64
+        + run.optim.state_bytes()
+        + (run.config_toml.len() + run.norm_stats_json.len()) as u64;
     checkpoint::save(
         &run.run_dir,
         &Contents {
@@ -339,6 +345,7 @@ fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
             trainer: &trainer,
             config_toml: &run.config_toml,
             norm_stats_json: &run.norm_stats_json,
+            size,
         },
         Retention {
             keep_last: config.keep_last,
