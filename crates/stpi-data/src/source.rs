@@ -103,8 +103,7 @@ impl EpisodeSource {
     ) -> Result<Self> {
         let sidecar = match mode {
             SubtaskMode::Sidecar => {
-                let path =
-                    sidecar_path.unwrap_or_else(|| reader.default_sidecar());
+                let path = sidecar_path.unwrap_or_else(|| reader.default_sidecar());
                 Some(read_sidecar(&path)?)
             }
             SubtaskMode::Episode => None,
