@@ -12,6 +12,7 @@ use indicatif::ProgressBar;
 use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::sample::SampleConfig;
+use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::import::{Checkpoint, Layout, import_into};
 use stpi_model::lora::{LoraConfig, apply_lora};
@@ -58,6 +59,16 @@ impl Setup {
     pub fn loader(&self) -> Result<Loader, TrainError> {
         let config = self.config();
         let mixture = open_mixture(&self.loaded)?;
+        // Training without annotations changes what the prompts learn: say so once, up front.
+        for source in config.data.sources.iter() {
+            if source.subtasks() == Some(SubtaskMode::Episode) {
+                println!(
+                    "note: {}: {}",
+                    source.path().display(),
+                    SubtaskMode::Episode.describe()
+                );
+            }
+        }
         let m = &self.model_config;
         let sample = SampleConfig {
             window: m.shape.frames,
