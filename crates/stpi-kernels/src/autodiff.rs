@@ -24,7 +24,7 @@ fn transposed(tensor: FlexTensor) -> FlexTensor {
 /// view (the tied LM head's embedding table, attention's kᵀ), the product is computed as
 /// (bᵀ · aᵀ)ᵀ, so the gradient comes back dense in the layout of the tensor that was transposed
 /// and neither the transpose's backward nor the sum into that tensor's gradient makes a
-/// strided pass (one over the 8192 × 768 table cost 1 % of a mid-size step).
+/// strided pass over it.
 fn product_like(a: FlexTensor, b: FlexTensor, operand_transposed: bool) -> FlexTensor {
     if operand_transposed {
         transposed(host::matmul(&transposed(b), &transposed(a)))

@@ -19,8 +19,8 @@ const NAP: Duration = Duration::from_millis(1);
 ///
 /// From any other thread (a binary's main thread) every parallel kernel hands its work to the
 /// pool and sleeps until the pool is done, and the serial code between two kernels runs while the
-/// pool's threads go back to sleep: at the mid benchmark preset that is about ten thousand
-/// context switches per training step (`perf stat`: 92 k → 19 k per run). From a pool thread the
+/// pool's threads go back to sleep: thousands of context switches per training step
+/// (docs/performance.md, "What changed"). From a pool thread the
 /// serial code and the kernels share the same threads, and a kernel's split is a work-stealing
 /// `join` that the calling thread takes part in.
 ///

@@ -25,6 +25,7 @@ pub mod rms_norm;
 pub mod rope;
 pub mod siglip;
 pub mod stpi;
+pub mod synthetic;
 pub mod time_encoder;
 
 pub use error::ModelError;

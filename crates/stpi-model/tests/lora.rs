@@ -8,12 +8,13 @@ use std::path::PathBuf;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::{AdamWConfig, GradientsParams};
-use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use stpi_model::groups::{Group, parameter_table, set_trainable};
 use stpi_model::import::export::collect_parameters;
 use stpi_model::import::{Checkpoint, Layout, import_into, save_safetensors};
 use stpi_model::lora::{LoraConfig, PROJECTIONS, apply_lora, has_lora, merge_lora};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
+use stpi_model::synthetic::synthetic_inputs;
 
 mod support;
 
@@ -34,47 +35,7 @@ fn model(config: &StPiConfig, device: &Device) -> StPi {
 }
 
 fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
-    let s = &config.shape;
-    let frames = config.observation.frames(s.frames);
-    let size = config.vision.image_size;
-    let pixels = || {
-        Tensor::<5>::random(
-            [BATCH, frames * s.views, 3, size, size],
-            Distribution::Uniform(-1.0, 1.0),
-            device,
-        )
-    };
-    let times: Vec<f32> = (0..BATCH)
-        .flat_map(|_| (0..frames).map(|i| -0.5 * (frames - 1 - i) as f32))
-        .collect();
-    let vocab = config.llm.vocab_size.unwrap() as i64;
-    let ids = |n: usize, salt: i64| -> Vec<i64> {
-        (0..n as i64).map(|i| (i * 7 + salt) % vocab).collect()
-    };
-    let captions = BATCH * s.prompts * s.caption_tokens;
-    (
-        Observations {
-            siglip_pixels: pixels(),
-            dino_pixels: pixels(),
-            timestamps: Tensor::from_data(TensorData::new(times, [BATCH, frames]), device),
-        },
-        TextInputs {
-            instruction_ids: Tensor::from_data(
-                TensorData::new(
-                    ids(BATCH * s.instruction_tokens, 3),
-                    [BATCH, s.instruction_tokens],
-                ),
-                device,
-            ),
-            caption_ids: Tensor::<1, Int>::from_data(
-                TensorData::new(ids(captions, 11), [captions]),
-                device,
-            )
-            .reshape([BATCH, s.prompts, s.caption_tokens]),
-            prefix_valid: vec![true; BATCH * config.layout().prefix_len()],
-            caption_valid: vec![true; captions],
-        },
-    )
+    synthetic_inputs(config, BATCH, device)
 }
 
 fn hidden(m: &StPi, obs: &Observations, text: &TextInputs) -> Tensor<3> {

@@ -9,6 +9,7 @@ use stpi_model::fusion::Observation;
 use stpi_model::groups::{ALL_GROUPS, Group, parameter_table, set_trainable};
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
+use stpi_model::synthetic::synthetic_inputs;
 
 mod support;
 
@@ -24,55 +25,13 @@ fn model(config: &StPiConfig, device: &Device) -> StPi {
 
 const BATCH: usize = 2;
 
+/// Synthetic inputs with one padded instruction slot and one padded caption slot in sample 0, so
+/// that the masks' handling of padding is on every path the tests take.
 fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
-    let s = &config.shape;
-    let frames = config.observation.frames(s.frames);
-    let size = config.vision.image_size;
-    let pixels = || {
-        Tensor::<5>::random(
-            [BATCH, frames * s.views, 3, size, size],
-            Distribution::Uniform(-1.0, 1.0),
-            device,
-        )
-    };
-    let times: Vec<f32> = (0..BATCH)
-        .flat_map(|_| (0..frames).map(|i| -0.5 * (frames - 1 - i) as f32))
-        .collect();
-    let vocab = config.llm.vocab_size.unwrap() as i64;
-    let ids = |n: usize, salt: i64| -> Vec<i64> {
-        (0..n as i64).map(|i| (i * 7 + salt) % vocab).collect()
-    };
-    let layout = config.layout();
-    let mut prefix_valid = vec![true; BATCH * layout.prefix_len()];
-    prefix_valid[layout.prefix_len() - 1] = false; // one padded instruction slot in sample 0
-    let mut caption_valid = vec![true; BATCH * s.prompts * s.caption_tokens];
-    caption_valid[s.caption_tokens - 1] = false;
-    (
-        Observations {
-            siglip_pixels: pixels(),
-            dino_pixels: pixels(),
-            timestamps: Tensor::from_data(TensorData::new(times, [BATCH, frames]), device),
-        },
-        TextInputs {
-            instruction_ids: Tensor::from_data(
-                TensorData::new(
-                    ids(BATCH * s.instruction_tokens, 3),
-                    [BATCH, s.instruction_tokens],
-                ),
-                device,
-            ),
-            caption_ids: Tensor::<1, Int>::from_data(
-                TensorData::new(
-                    ids(BATCH * s.prompts * s.caption_tokens, 11),
-                    [BATCH * s.prompts * s.caption_tokens],
-                ),
-                device,
-            )
-            .reshape([BATCH, s.prompts, s.caption_tokens]),
-            prefix_valid,
-            caption_valid,
-        },
-    )
+    let (obs, mut text) = synthetic_inputs(config, BATCH, device);
+    text.prefix_valid[config.layout().prefix_len() - 1] = false;
+    text.caption_valid[config.shape.caption_tokens - 1] = false;
+    (obs, text)
 }
 
 /// Hidden states of sequence slots `range`, as host values.

@@ -12,8 +12,7 @@ use super::tensor;
 
 /// Below this many multiply-adds a matrix runs on one thread (about 50 µs of gemm at the
 /// step's small shapes). With the pool's threads kept awake (`on_compute_pool`) splitting pays
-/// well below Flex's own threshold, 192³, which left the adaRMS conditioning's 2 × 1152 · Wᵀ and
-/// the expert's 32-row products on one thread: 55–57 ms per mid step, against 32 ms split.
+/// well below Flex's own threshold, 192³ (measured in docs/performance.md, "What changed").
 const PARALLEL_GEMM_OPS: usize = 96 * 96 * 96;
 
 /// Output columns per task when [`matmul`] splits a product with a transposed rhs itself: one
@@ -22,8 +21,7 @@ const PARALLEL_GEMM_OPS: usize = 96 * 96 * 96;
 const SPLIT_COLUMNS: usize = 64;
 
 /// Above this many output columns gemm's own threading packs the transposed rhs per thread and
-/// is as fast as the split (measured at 676 × 768 → 3072: 5 % faster; at ≤ 768 columns the split
-/// is 15–100 % faster).
+/// is as fast as the split; below it the split is faster (docs/performance.md, "What changed").
 const SPLIT_MAX_COLUMNS: usize = 2048;
 
 /// The first element of an output matrix, shared by tasks that write disjoint columns of it.
@@ -161,8 +159,7 @@ pub(crate) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     // thread counts and not on others would differ in its last bits.
     let split = large && r_cs != 1 && n <= SPLIT_MAX_COLUMNS;
     // As many matrices as threads, or a multiple (attention's per-sample products): one thread
-    // per matrix, since gemm's two threads on one of the mid-size step's 338 × 2704 × 64
-    // attention products ran at only 1.4× one thread's rate.
+    // per matrix, since gemm threading one small product scales poorly.
     let threads = rayon::current_num_threads();
     let one_per_thread = batch >= 2 * threads || batch.is_multiple_of(threads);
     if batch * m * n * k < PARALLEL_GEMM_OPS {

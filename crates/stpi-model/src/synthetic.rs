@@ -1,0 +1,53 @@
+//! Inputs of the right shapes for a configuration, without a dataset: what benchmarks, the
+//! structural tests and the policy's self-checks feed the network when only shapes matter.
+
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+
+use crate::stpi::{Observations, StPiConfig, TextInputs};
+
+/// `batch` samples for `config`: pixels uniform in [−1, 1] (drawn from the device's seeded
+/// generator), the window's timestamps 0.5 s apart ending at 0, every slot valid, and token ids
+/// in 2..52, clear of PAD (0) and EOS (1) and inside every vocabulary the presets use.
+pub fn synthetic_inputs(
+    config: &StPiConfig,
+    batch: usize,
+    device: &Device,
+) -> (Observations, TextInputs) {
+    let s = &config.shape;
+    let frames = config.observation.frames(s.frames);
+    let size = config.vision.image_size;
+    let pixels = || {
+        Tensor::<5>::random(
+            [batch, frames * s.views, 3, size, size],
+            Distribution::Uniform(-1.0, 1.0),
+            device,
+        )
+    };
+    let times: Vec<f32> = (0..batch * frames)
+        .map(|i| -0.5 * (frames - 1 - i % frames) as f32)
+        .collect();
+    let caption = batch * s.prompts * s.caption_tokens;
+    let ids = |n: usize| -> Vec<i64> { (0..n as i64).map(|i| 2 + (i * 7) % 50).collect() };
+    (
+        Observations {
+            siglip_pixels: pixels(),
+            dino_pixels: pixels(),
+            timestamps: Tensor::from_data(TensorData::new(times, [batch, frames]), device),
+        },
+        TextInputs {
+            instruction_ids: Tensor::from_data(
+                TensorData::new(
+                    ids(batch * s.instruction_tokens),
+                    [batch, s.instruction_tokens],
+                ),
+                device,
+            ),
+            caption_ids: Tensor::from_data(
+                TensorData::new(ids(caption), [batch, s.prompts, s.caption_tokens]),
+                device,
+            ),
+            prefix_valid: vec![true; batch * config.layout().prefix_len()],
+            caption_valid: vec![true; caption],
+        },
+    )
+}
