@@ -13,6 +13,7 @@ use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
 use crate::lerobot::info::Info;
+use crate::lerobot::roles::Gap;
 use crate::lerobot::{LeRobotConfig, LeRobotDataset};
 use crate::rlds::RldsDataset;
 use crate::sample::sample_frames;
@@ -199,37 +200,15 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
             ..
         } => {
             report.kind = "LeRobot";
+            let sidecar = sidecar.clone().unwrap_or_else(|| path.join(SIDECAR));
             match LeRobotDataset::open_mapping(path, features.clone()) {
                 Ok((ds, gaps)) => {
                     report.mapping = mapping_lines(*subtasks, Some(&ds.config));
-                    for gap in gaps {
-                        match mapping {
-                            Mapping::Guessed => report.to_set.push(format!(
-                                "`{}` in [sources.features]: {}; found {}",
-                                gap.role, gap.expected, gap.found
-                            )),
-                            Mapping::Config => report
-                                .problems
-                                .push(gap.into_error(&path.join("meta/info.json"))),
-                        }
-                    }
-                    let shapes: Vec<Option<(u32, u32)>> = ds
-                        .config
-                        .views
-                        .iter()
-                        .map(|v| match ds.info.features[v.as_str()].shape.as_slice() {
-                            [h, w, _] => Some((*w as u32, *h as u32)),
-                            _ => None,
-                        })
-                        .collect();
-                    let sidecar = sidecar.clone().unwrap_or_else(|| path.join(SIDECAR));
-                    check_episodes(
-                        &EpisodeReader::LeRobot(ds),
-                        (&sidecar, *subtasks),
-                        &shapes,
-                        progress,
-                        &mut report,
-                    );
+                    report_gaps(gaps, mapping, &path.join("meta/info.json"), &mut report);
+                    let shapes = lerobot_image_sizes(&ds);
+                    let reader = EpisodeReader::LeRobot(ds);
+                    let sidecar = (sidecar.as_path(), *subtasks);
+                    check_episodes(&reader, sidecar, &shapes, progress, &mut report);
                 }
                 Err(e) => report.problems.push(e),
             }
@@ -250,13 +229,8 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
                     let refs = ds.records().collect();
                     let reader = EpisodeReader::Rlds(ds, refs);
                     let sidecar = sidecar.clone().unwrap_or_else(|| reader.default_sidecar());
-                    check_episodes(
-                        &reader,
-                        (&sidecar, *subtasks),
-                        &shapes,
-                        progress,
-                        &mut report,
-                    );
+                    let sidecar = (sidecar.as_path(), *subtasks);
+                    check_episodes(&reader, sidecar, &shapes, progress, &mut report);
                 }
                 Err(e) => report.problems.push(e),
             }
@@ -271,6 +245,33 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
     }
     progress.finish_and_clear();
     report
+}
+
+/// Feature roles the mapping could not settle: to be set in the config when they were guessed,
+/// problems when the config named them.
+fn report_gaps(gaps: Vec<Gap>, mapping: Mapping, info: &Path, report: &mut Report) {
+    for gap in gaps {
+        match mapping {
+            Mapping::Guessed => report.to_set.push(format!(
+                "`{}` in [sources.features]: {}; found {}",
+                gap.role, gap.expected, gap.found
+            )),
+            Mapping::Config => report.problems.push(gap.into_error(info)),
+        }
+    }
+}
+
+/// (width, height) of each view as `meta/info.json` declares it; `None` where the feature's
+/// shape is not [height, width, channels].
+fn lerobot_image_sizes(ds: &LeRobotDataset) -> Vec<Option<(u32, u32)>> {
+    ds.config
+        .views
+        .iter()
+        .map(|v| match ds.info.features[v.as_str()].shape.as_slice() {
+            [h, w, _] => Some((*w as u32, *h as u32)),
+            _ => None,
+        })
+        .collect()
 }
 
 /// The sidecar a source names (read only when `mode` asks for it), by the rule of

@@ -50,8 +50,37 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
     };
     let count = last - first + 1;
     let frame_bytes = video.width as usize * video.height as usize * output.bytes_per_pixel();
-    let program = ffmpeg_program();
-    let mut command = Command::new(&program);
+    let at = video.at();
+    let mut command = command(video, first, count, output);
+    let (raw, message) = run(&mut command, frame_bytes * count, video, output)?;
+    if raw.len() != frame_bytes * count {
+        let message = if message.is_empty() {
+            String::new()
+        } else {
+            format!(": {message}")
+        };
+        return Err(DataError::malformed(
+            at,
+            "video",
+            format!(
+                "ffmpeg gave {} bytes for frames {first}..={last} at {}×{}, expected {} \
+                 ({count} frames){message}",
+                raw.len(),
+                video.width,
+                video.height,
+                frame_bytes * count,
+            ),
+        ));
+    }
+    Ok(shown
+        .iter()
+        .map(|&s| raw[(s - first) * frame_bytes..(s - first + 1) * frame_bytes].to_vec())
+        .collect())
+}
+
+/// ffmpeg writing `count` frames from presentation position `first` on as raw pixels to stdout.
+fn command(video: &VideoFile, first: usize, count: usize, output: Output) -> Command {
+    let mut command = Command::new(ffmpeg_program());
     command.args(["-nostdin", "-hide_banner", "-loglevel", "error"]);
     if first > 0 {
         let start = (video.shown[first - 1] + video.shown[first]) / 2.0;
@@ -66,27 +95,21 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
+    command
+}
+
+/// Runs `command` to the end: its stdout (about `expected` bytes), and its stderr trimmed; a
+/// failed start or exit is an error naming the video.
+fn run(
+    command: &mut Command,
+    expected: usize,
+    video: &VideoFile,
+    output: Output,
+) -> Result<(Vec<u8>, String)> {
     let at = video.at();
-    let mut child = command.spawn().map_err(|e| {
-        let what = match output {
-            Output::Rgb24 => format!("video codec {:?}", video.codec),
-            Output::Gray12 => format!("depth video ({:?})", video.codec),
-        };
-        let found = if e.kind() == std::io::ErrorKind::NotFound {
-            "was not found".to_string()
-        } else {
-            format!("could not be started ({e})")
-        };
-        DataError::Unsupported {
-            at: Box::new(at.clone().field("codec")),
-            what,
-            hint: format!(
-                " without ffmpeg, and {program:?} {found}: install it (`apt install ffmpeg`) or \
-                 set STPI_FFMPEG to its path; or re-encode colour video to AV1, which stpi decodes \
-                 itself: `ffmpeg -i in.mp4 -c:v libsvtav1 -pix_fmt yuv420p -g 2 -crf 30 out.mp4`"
-            ),
-        }
-    })?;
+    let mut child = command
+        .spawn()
+        .map_err(|e| not_started(video, output, &e))?;
     // Both pipes are drained at once: a broken stream can make ffmpeg write an error per frame,
     // and a full stderr pipe would block it while we wait for stdout to end.
     let stderr_pipe = child.stderr.take();
@@ -97,14 +120,14 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
         }
         text
     });
-    let mut raw = Vec::with_capacity(frame_bytes * count);
+    let mut raw = Vec::with_capacity(expected);
     let read = child.stdout.take().map(|mut s| s.read_to_end(&mut raw));
     let stderr = errors.join().unwrap_or_default();
     let status = child.wait().map_err(|e| DataError::io(at.clone(), e))?;
     if let Some(Err(e)) = read {
         return Err(DataError::io(at, e));
     }
-    let message = stderr.trim();
+    let message = stderr.trim().to_string();
     if !status.success() {
         return Err(DataError::malformed(
             at,
@@ -112,27 +135,28 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
             format!("ffmpeg failed ({status}): {message}"),
         ));
     }
-    if raw.len() != frame_bytes * count {
-        return Err(DataError::malformed(
-            at,
-            "video",
-            format!(
-                "ffmpeg gave {} bytes for frames {first}..={last} at {}×{}, expected {} \
-                 ({count} frames){}",
-                raw.len(),
-                video.width,
-                video.height,
-                frame_bytes * count,
-                if message.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {message}")
-                }
-            ),
-        ));
+    Ok((raw, message))
+}
+
+/// Why ffmpeg could not be started, and the ways around it.
+fn not_started(video: &VideoFile, output: Output, e: &std::io::Error) -> DataError {
+    let what = match output {
+        Output::Rgb24 => format!("video codec {:?}", video.codec),
+        Output::Gray12 => format!("depth video ({:?})", video.codec),
+    };
+    let found = if e.kind() == std::io::ErrorKind::NotFound {
+        "was not found".to_string()
+    } else {
+        format!("could not be started ({e})")
+    };
+    let program = ffmpeg_program();
+    DataError::Unsupported {
+        at: Box::new(video.at().field("codec")),
+        what,
+        hint: format!(
+            " without ffmpeg, and {program:?} {found}: install it (`apt install ffmpeg`) or \
+             set STPI_FFMPEG to its path; or re-encode colour video to AV1, which stpi decodes \
+             itself: `ffmpeg -i in.mp4 -c:v libsvtav1 -pix_fmt yuv420p -g 2 -crf 30 out.mp4`"
+        ),
     }
-    Ok(shown
-        .iter()
-        .map(|&s| raw[(s - first) * frame_bytes..(s - first + 1) * frame_bytes].to_vec())
-        .collect())
 }

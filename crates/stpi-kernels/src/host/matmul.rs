@@ -62,42 +62,13 @@ pub(crate) fn is_transposed(tensor: &FlexTensor) -> bool {
 /// as every backward product takes) costs no copy.
 pub(crate) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     let (ll, rl) = (lhs.layout(), rhs.layout());
+    let (batch, m, k, n, out_shape) = product_dims(ll, rl);
     let rank = ll.num_dims();
-    assert!(
-        rank >= 2 && rl.num_dims() == rank,
-        "fused matmul: operands of equal rank ≥ 2"
-    );
-    let (ls, rs) = (ll.shape(), rl.shape());
-    assert_eq!(
-        ls[..rank - 2],
-        rs[..rank - 2],
-        "fused matmul: batch dimensions must match"
-    );
-    let (m, k, n) = (ls[rank - 2], ls[rank - 1], rs[rank - 1]);
-    assert_eq!(rs[rank - 2], k, "fused matmul: inner dimensions must match");
-    let batch: usize = ls[..rank - 2].iter().product();
-    let mut out_dims = ls.to_vec();
-    out_dims[rank - 1] = n;
-    let out_shape = Shape::from(out_dims);
     if k == 0 {
         return tensor(vec![0.0; batch * m * n], out_shape);
     }
 
-    let batch_offsets = |layout: &Layout| -> Vec<isize> {
-        let dims = &layout.shape()[..rank - 2];
-        let strides = &layout.strides()[..rank - 2];
-        (0..batch)
-            .map(|mut b| {
-                let mut offset = layout.start_offset() as isize;
-                for (&dim, &stride) in dims.iter().zip(strides).rev() {
-                    offset += (b % dim) as isize * stride;
-                    b /= dim;
-                }
-                offset
-            })
-            .collect()
-    };
-    let (l_off, r_off) = (batch_offsets(ll), batch_offsets(rl));
+    let (l_off, r_off) = (batch_offsets(ll, batch), batch_offsets(rl, batch));
     let (l_rs, l_cs) = (ll.strides()[rank - 2], ll.strides()[rank - 1]);
     let (r_rs, r_cs) = (rl.strides()[rank - 2], rl.strides()[rank - 1]);
     let (l_data, r_data) = (lhs.storage::<f32>(), rhs.storage::<f32>());
@@ -192,6 +163,44 @@ pub(crate) fn matmul(lhs: &FlexTensor, rhs: &FlexTensor) -> FlexTensor {
     // column of every row of each of the `batch` matrices (the split covers 0..n in blocks).
     unsafe { out.set_len(batch * per_matrix) };
     tensor(out, out_shape)
+}
+
+/// (batch, m, k, n, output shape) of `lhs · rhs`; panics unless the operands multiply.
+fn product_dims(ll: &Layout, rl: &Layout) -> (usize, usize, usize, usize, Shape) {
+    let rank = ll.num_dims();
+    assert!(
+        rank >= 2 && rl.num_dims() == rank,
+        "fused matmul: operands of equal rank ≥ 2"
+    );
+    let (ls, rs) = (ll.shape(), rl.shape());
+    assert_eq!(
+        ls[..rank - 2],
+        rs[..rank - 2],
+        "fused matmul: batch dimensions must match"
+    );
+    let (m, k, n) = (ls[rank - 2], ls[rank - 1], rs[rank - 1]);
+    assert_eq!(rs[rank - 2], k, "fused matmul: inner dimensions must match");
+    let batch: usize = ls[..rank - 2].iter().product();
+    let mut out_dims = ls.to_vec();
+    out_dims[rank - 1] = n;
+    (batch, m, k, n, Shape::from(out_dims))
+}
+
+/// The storage offset of each of the `batch` matrices of `layout`, in row-major batch order.
+fn batch_offsets(layout: &Layout, batch: usize) -> Vec<isize> {
+    let rank = layout.num_dims();
+    let dims = &layout.shape()[..rank - 2];
+    let strides = &layout.strides()[..rank - 2];
+    (0..batch)
+        .map(|mut b| {
+            let mut offset = layout.start_offset() as isize;
+            for (&dim, &stride) in dims.iter().zip(strides).rev() {
+                offset += (b % dim) as isize * stride;
+                b /= dim;
+            }
+            offset
+        })
+        .collect()
 }
 
 /// Panics unless every element `layout` reaches (at any index of its shape) lies in a storage
