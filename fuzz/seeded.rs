@@ -19,6 +19,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use stpi_data::seed::SplitMix64;
+
 /// The repository root: every crate sits at `crates/<name>`.
 pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -54,16 +56,12 @@ pub fn seeds(target: &str) -> Vec<(String, Vec<u8>)> {
         .collect()
 }
 
-/// SplitMix64: a few lines, well distributed, and the same sequence on every platform.
-struct Rng(u64);
+/// The mutations' draws: the workspace's one seeded generator, so runs repeat on every platform.
+struct Rng(SplitMix64);
 
 impl Rng {
     fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in `0..n` (`n` > 0; the modulo bias is irrelevant here).
@@ -228,9 +226,11 @@ pub fn run<E: std::fmt::Display>(
     let seeds = seeds(target);
     let per_seed = cases.div_ceil(seeds.len());
     // The target's name seeds the generator, so targets draw different mutations.
-    let mut rng = Rng(target
-        .bytes()
-        .fold(0u64, |h, c| h.wrapping_mul(31) ^ u64::from(c)));
+    let mut rng = Rng(SplitMix64::new(
+        target
+            .bytes()
+            .fold(0u64, |h, c| h.wrapping_mul(31) ^ u64::from(c)),
+    ));
     let (mut summary, mut failures) = (
         Summary {
             parsed: 0,

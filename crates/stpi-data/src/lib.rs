@@ -39,6 +39,7 @@ pub mod preview;
 pub mod rlds;
 pub mod sample;
 pub mod scannet;
+pub mod seed;
 pub mod sidecar;
 pub mod source;
 pub mod subtasks;

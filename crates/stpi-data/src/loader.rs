@@ -17,6 +17,7 @@ use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
 use crate::preprocess::resize_with_pad;
 use crate::sample::{Sample, SampleConfig};
+use crate::seed::{GOLDEN_GAMMA, SplitMix64};
 use crate::source::SampleSource;
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -72,28 +73,19 @@ pub struct Batch {
     pub cursor: Cursor,
 }
 
-/// splitmix64: tiny, seedable, and the same on every platform (the order must be
-/// reproducible from a checkpoint on another machine).
-struct Rng(u64);
+/// The draws of one (seed, epoch, stream): a [`SplitMix64`] from the packed coordinates.
+struct Rng(SplitMix64);
 
 impl Rng {
     fn new(seed: u64, epoch: u64, stream: u64) -> Self {
-        let mut r = Rng(seed ^ epoch.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ stream.rotate_left(32));
-        r.next();
-        r
+        let mut r =
+            SplitMix64::new(seed ^ epoch.wrapping_mul(GOLDEN_GAMMA) ^ stream.rotate_left(32));
+        r.next_u64();
+        Rng(r)
     }
 
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
     fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
 
     fn below(&mut self, n: usize) -> usize {

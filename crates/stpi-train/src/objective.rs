@@ -12,6 +12,8 @@ use stpi_losses::{
 use stpi_model::flow::seeded_noise;
 use stpi_model::stpi::StPi;
 
+use stpi_data::seed;
+
 use crate::batch::ModelBatch;
 
 /// Where a micro-batch's random draws come from. Every draw is a function of (run seed,
@@ -26,14 +28,13 @@ pub struct Draw {
 
 impl Draw {
     fn stream(self, purpose: u64) -> u64 {
-        // splitmix64 finaliser over the packed coordinates: nearby steps get unrelated seeds.
-        let mut z = self.seed
-            ^ self.step.wrapping_mul(0x9e37_79b9_7f4a_7c15)
-            ^ self.micro.rotate_left(40)
-            ^ purpose.rotate_left(56);
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        // Mixed so that nearby steps get unrelated seeds.
+        seed::mix(
+            self.seed
+                ^ self.step.wrapping_mul(seed::GOLDEN_GAMMA)
+                ^ self.micro.rotate_left(40)
+                ^ purpose.rotate_left(56),
+        )
     }
 }
 
