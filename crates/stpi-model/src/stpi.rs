@@ -262,6 +262,7 @@ pub struct StPi {
 }
 
 /// One batch of observations, already preprocessed (SPEC §3.2).
+#[derive(Clone)]
 pub struct Observations {
     /// SigLIP input in [−1, 1]: [batch, frames · views, 3, S, S], frames oldest → current,
     /// views in config order within a frame.

@@ -11,6 +11,7 @@ use stpi_model::stpi::{Observations, StPiConfig, TextInputs};
 use crate::config::Normalization;
 
 /// The training targets of a batch; each mask is true where the target counts.
+#[derive(Clone)]
 pub struct Targets {
     /// [batch, K, caption_tokens]
     pub captions: Tensor<3, Int>,
@@ -29,6 +30,7 @@ pub struct Targets {
     pub dim_mask: Tensor<1, Bool>,
 }
 
+#[derive(Clone)]
 pub struct ModelBatch {
     pub observations: Observations,
     pub text: TextInputs,

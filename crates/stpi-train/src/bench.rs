@@ -5,10 +5,10 @@
 //! robot's control rate.
 
 use std::collections::BTreeMap;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use serde::Serialize;
 use stpi_losses::LossWeights;
@@ -22,9 +22,10 @@ use stpi_model::time_encoder::TimeEncoderConfig;
 
 use crate::batch::{ModelBatch, Targets};
 use crate::config::OptimConfig;
-use crate::objective::{Draw, objective};
-use crate::optimizer::{AdamW, clip_factor, global_grad_norm};
+use crate::optimizer::AdamW;
 use crate::policy::decode_greedy;
+use crate::replicas::Replicas;
+use crate::step::{Part, Step, Watch, train_step};
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
 #[derive(Clone, Debug, Serialize)]
@@ -265,9 +266,9 @@ pub struct StepTiming {
     pub peak_rss_mb: Option<f64>,
 }
 
-/// Full training steps of `config` on a synthetic batch, the sequence of `train.rs`: objective
-/// with every loss weighted (SPEC §4 defaults), backward, global-norm clip at 1, AdamW with
-/// weight decay. `warmup` untimed steps, then `iters` (≥ 1) timed ones.
+/// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
+/// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay.
+/// `warmup` untimed steps, then `iters` (≥ 1) timed ones.
 pub fn training_step(
     config: &StPiConfig,
     batch: usize,
@@ -276,11 +277,11 @@ pub fn training_step(
     iters: usize,
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
-    let device = device.clone().autodiff();
+    let mut replicas = Replicas::new(std::slice::from_ref(device));
+    let device = replicas.device(0).clone();
     let mut model = config.init(&device);
     let params = model.num_params();
     let data = synthetic_batch(config, batch, &device);
-    let weights = LossWeights::default();
     let mut optim = AdamW::new(&OptimConfig {
         lr: 1e-4,
         beta1: 0.9,
@@ -292,30 +293,28 @@ pub fn training_step(
         group_lr: BTreeMap::new(),
     });
     let lr = |_: &str| 1e-4;
-    let ms = |start: Instant| start.elapsed().as_secs_f64() * 1e3;
+    let watch = Stopwatch::new(&device);
     let (mut total, mut forward, mut backward, mut update) = (vec![], vec![], vec![], vec![]);
     for step in 0..warmup + iters {
-        device.sync().expect("device sync");
-        let start = Instant::now();
-        let draw = Draw {
+        let spec = Step {
+            index: step as u64,
             seed: 0,
-            step: step as u64,
-            micro: 0,
+            weights: LossWeights::default(),
+            accumulation: 1,
+            clip_norm: Some(1.0),
+            lr: &lr,
         };
-        let loss = objective(&model, &data, &weights, draw)
-            .expect("synthetic batch shapes match the config")
-            .total;
-        device.sync().expect("device sync");
-        let t_forward = ms(start);
-        let t = Instant::now();
-        let mut grads = GradientsParams::from_grads(loss.backward(), &model);
-        device.sync().expect("device sync");
-        let t_backward = ms(t);
-        let t = Instant::now();
-        let clip = clip_factor(global_grad_norm(&model, &grads), Some(1.0));
-        model = optim.step(model, &mut grads, clip, &lr).0;
-        device.sync().expect("device sync");
-        let t_update = ms(t);
+        let start = watch.start();
+        (model, _) = train_step(
+            model,
+            &spec,
+            &mut replicas,
+            &mut optim,
+            &mut |_| Ok(data.clone()),
+            &watch,
+        )
+        .expect("synthetic batch shapes match the config");
+        let [t_forward, t_backward, t_update] = watch.laps();
         if step >= warmup {
             total.push(ms(start));
             forward.push(t_forward);
@@ -323,10 +322,6 @@ pub fn training_step(
             update.push(t_update);
         }
     }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let step_ms_min = total.iter().copied().fold(f64::INFINITY, f64::min);
     let step_ms_median = median(total);
     let vlm_tokens = config.layout().len();
@@ -344,6 +339,55 @@ pub fn training_step(
         base_rss_mb,
         peak_rss_mb: peak_rss_mb(),
     }
+}
+
+/// Times the [`Part`]s of a step of one replica, waiting for the device at the end of each so
+/// that a part's time is its own work rather than work still queued from the one before.
+struct Stopwatch {
+    device: Device,
+    /// When the last part ended, and each part's milliseconds in this step.
+    laps: Mutex<(Instant, [f64; 3])>,
+}
+
+impl Stopwatch {
+    fn new(device: &Device) -> Self {
+        Stopwatch {
+            device: device.clone(),
+            laps: Mutex::new((Instant::now(), [0.0; 3])),
+        }
+    }
+
+    /// Waits for the device, then starts timing a step; returns when it started.
+    fn start(&self) -> Instant {
+        self.device.sync().expect("device sync");
+        let start = Instant::now();
+        *self.laps.lock().expect("not poisoned") = (start, [0.0; 3]);
+        start
+    }
+
+    /// Objective, backward and update milliseconds of the step since [`Stopwatch::start`].
+    fn laps(&self) -> [f64; 3] {
+        self.laps.lock().expect("not poisoned").1
+    }
+}
+
+impl Watch for Stopwatch {
+    fn ended(&self, part: Part) {
+        self.device.sync().expect("device sync");
+        let mut laps = self.laps.lock().expect("not poisoned");
+        let now = Instant::now();
+        laps.1[part as usize] += (now - laps.0).as_secs_f64() * 1e3;
+        laps.0 = now;
+    }
+}
+
+fn ms(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 /// Inputs of the right shapes for `config`: uniform pixels, timestamps 0.5 s apart, every slot
@@ -432,7 +476,6 @@ pub fn infer_latency(
     let noise = seeded_noise([batch, c.shape.horizon, c.action_dim], 0, device);
     let tau = vec![0.5f32; batch];
     let mut passes = 0;
-    let ms = |start: Instant| start.elapsed().as_secs_f64() * 1e3;
     for i in 0..warmup + iters {
         device.sync().expect("device sync");
         let start = Instant::now();
@@ -467,10 +510,6 @@ pub fn infer_latency(
             uncached_ms.push(t_uncached);
         }
     }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let (plan_ms, greedy_captions_ms, sample_ms) =
         (median(plan_ms), median(greedy_ms), median(sample_ms));
     InferTiming {

@@ -17,6 +17,8 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use stpi_data::loader::Cursor;
 
+use crate::retention::Retention;
+
 pub const MODEL: &str = "model.safetensors";
 pub const OPTIMIZER: &str = "optimizer.safetensors";
 pub const TRAINER: &str = "trainer.json";
@@ -98,14 +100,6 @@ fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
         path: path.to_path_buf(),
         message: e.to_string(),
     }
-}
-
-/// Which checkpoints survive pruning: the newest `keep_last`, and every multiple of
-/// `keep_every`.
-#[derive(Clone, Copy, Debug)]
-pub struct Retention {
-    pub keep_last: usize,
-    pub keep_every: u64,
 }
 
 /// What a checkpoint holds, as files to be written by their owners.
@@ -239,7 +233,7 @@ pub fn save(
     }
     sync(&root)?;
     point_latest_at(run_dir, &name)?;
-    prune(&root, retention, &name)?;
+    prune(run_dir, retention, contents.trainer.step)?;
     Ok(dir)
 }
 
@@ -340,25 +334,11 @@ pub fn remove_leftovers(run_dir: &Path) -> Result<usize, CheckpointError> {
 
 /// Removes checkpoints outside `retention`, never `latest` (the one just saved), and the
 /// leftovers of interrupted saves.
-fn prune(root: &Path, retention: Retention, latest: &str) -> Result<(), CheckpointError> {
-    let run_dir = root
-        .parent()
-        .expect("checkpoints/ is inside the run folder");
+fn prune(run_dir: &Path, retention: Retention, latest: u64) -> Result<(), CheckpointError> {
     remove_leftovers(run_dir)?;
-    let steps = steps(run_dir)?;
-    let newest: Vec<u64> = steps
-        .iter()
-        .rev()
-        .take(retention.keep_last)
-        .copied()
-        .collect();
-    for step in steps {
-        let milestone = retention.keep_every > 0 && step.is_multiple_of(retention.keep_every);
-        let name = step_name(step);
-        if !newest.contains(&step) && !milestone && name != latest {
-            let dir = root.join(name);
-            fs::remove_dir_all(&dir).map_err(|e| io(&dir, e))?;
-        }
+    for step in retention.expired(&steps(run_dir)?, latest) {
+        let dir = checkpoints_dir(run_dir).join(step_name(step));
+        fs::remove_dir_all(&dir).map_err(|e| io(&dir, e))?;
     }
     Ok(())
 }
@@ -468,6 +448,15 @@ mod tests {
         }
     }
 
+    fn keep(keep_last: usize, keep_every: u64) -> Retention {
+        Retention {
+            every: 0,
+            last_step: 0,
+            keep_last,
+            keep_every,
+        }
+    }
+
     fn save_with(
         run: &Path,
         step: u64,
@@ -513,10 +502,7 @@ mod tests {
     #[test]
     fn save_verify_latest_and_retention() {
         let run = scratch("retention");
-        let keep = Retention {
-            keep_last: 2,
-            keep_every: 4,
-        };
+        let keep = keep(2, 4);
         for step in 1..=9 {
             save_step(&run, step, keep);
         }
@@ -532,10 +518,7 @@ mod tests {
     #[test]
     fn corruption_and_truncation_are_named() {
         let run = scratch("corrupt");
-        let keep = Retention {
-            keep_last: 1,
-            keep_every: 0,
-        };
+        let keep = keep(1, 0);
         let dir = save_step(&run, 3, keep);
         fs::write(dir.join(OPTIMIZER), b"weightz").unwrap();
         let e = read_state(&dir).unwrap_err().to_string();
@@ -554,10 +537,7 @@ mod tests {
     #[test]
     fn leftovers_of_an_interrupted_save_are_removed_and_never_latest() {
         let run = scratch("leftover");
-        let keep = Retention {
-            keep_last: 3,
-            keep_every: 0,
-        };
+        let keep = keep(3, 0);
         save_step(&run, 1, keep);
         let stale = checkpoints_dir(&run).join(".tmp-step-00000002-1");
         fs::create_dir_all(&stale).unwrap();
@@ -571,10 +551,7 @@ mod tests {
     #[test]
     fn the_checkpoint_latest_names_is_never_pruned() {
         let run = scratch("never-pruned");
-        let keep = Retention {
-            keep_last: 2,
-            keep_every: 0,
-        };
+        let keep = keep(2, 0);
         for step in 10..=12 {
             save_step(&run, step, keep);
         }
@@ -593,10 +570,7 @@ mod tests {
     #[test]
     fn latest_that_names_nothing_says_why() {
         let run = scratch("latest-why");
-        let keep = Retention {
-            keep_last: 3,
-            keep_every: 0,
-        };
+        let keep = keep(3, 0);
         save_step(&run, 4, keep);
         let file = checkpoints_dir(&run).join(LATEST);
         for (text, why) in [
@@ -633,10 +607,7 @@ mod tests {
     #[test]
     fn a_failed_save_removes_its_partial_copy_and_reports_the_space() {
         let run = scratch("failed-save");
-        let keep = Retention {
-            keep_last: 3,
-            keep_every: 0,
-        };
+        let keep = keep(3, 0);
         save_step(&run, 1, keep);
         let full = |p: &Path| -> Result<(), String> {
             fs::write(p, b"half").unwrap();
@@ -661,10 +632,7 @@ mod tests {
     #[test]
     fn leftovers_are_removed_and_an_old_copy_whose_step_is_missing_is_put_back() {
         let run = scratch("leftovers");
-        let keep = Retention {
-            keep_last: 3,
-            keep_every: 0,
-        };
+        let keep = keep(3, 0);
         let dir = save_step(&run, 5, keep);
         let root = checkpoints_dir(&run);
         // A kill between the two renames of a re-save on a filesystem without exchange.
@@ -682,10 +650,7 @@ mod tests {
     #[test]
     fn re_saving_the_step_latest_names_never_leaves_it_naming_nothing() {
         let run = scratch("resave");
-        let keep = Retention {
-            keep_last: 3,
-            keep_every: 0,
-        };
+        let keep = keep(3, 0);
         save_step(&run, 7, keep);
         let done = std::sync::atomic::AtomicBool::new(false);
         let gaps = std::thread::scope(|scope| {

@@ -8,6 +8,8 @@
 //!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`table`] (the
 //!   per-group parameter table), [`trained`] (a checkpoint opened as a model), [`memory`] (what
 //!   a micro-batch needs at least), [`signals`] (Ctrl-C and SIGTERM: save, then stop);
+//! - the step: [`step`] (one optimizer step, the trainer's and the benchmark's), [`skip`] (what
+//!   follows a non-finite step), [`retention`] (when a run saves, which checkpoints it keeps);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
@@ -29,11 +31,14 @@ pub mod objective;
 pub mod optimizer;
 pub mod policy;
 pub mod replicas;
+pub mod retention;
 pub mod run_folder;
 pub mod schedule;
 pub mod setup;
 pub mod signals;
+pub mod skip;
 pub mod stage;
+pub mod step;
 pub mod table;
 pub mod train;
 pub mod trained;

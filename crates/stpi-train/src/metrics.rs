@@ -1,13 +1,17 @@
-//! `metrics.jsonl`: one JSON line per optimizer step with every loss component, the learning
-//! rate, the gradient norm and the throughput. A resumed run first drops the lines of steps
-//! after its checkpoint (written before the interruption, and about to be redone), so the file
-//! always reads as one uninterrupted run. The shortened file is written aside and renamed over
-//! the old one, so a kill during a resume never loses the lines that were kept.
+//! What a run reports as it goes ([`Logger`]): `metrics.jsonl`, one JSON line per optimizer
+//! step with every loss component, the learning rate, the gradient norm and the throughput; and
+//! the progress bar. A resumed run first drops the lines of steps after its checkpoint (written
+//! before the interruption, and about to be redone), so the file always reads as one
+//! uninterrupted run. The shortened file is written aside and renamed over the old one, so a
+//! kill during a resume never loses the lines that were kept.
 use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
+
+use crate::train::TrainError;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepMetrics {
@@ -89,6 +93,79 @@ impl MetricsLog {
         let line = serde_json::to_string(metrics).expect("plain data serialises");
         writeln!(self.file, "{line}")?;
         self.file.flush()
+    }
+}
+
+/// A stage's `metrics.jsonl` and its progress bar (rate and ETA) on stderr; when that is not a
+/// terminal, a plain line every tenth of the stage instead.
+pub struct Logger {
+    log: MetricsLog,
+    bar: ProgressBar,
+    total: u64,
+    quiet_every: u64,
+}
+
+impl Logger {
+    /// For a stage of `total` steps of which `done` are done: `metrics.jsonl` in `run_dir` keeps
+    /// the lines of those.
+    pub fn open(run_dir: &Path, done: u64, total: u64) -> Result<Self, TrainError> {
+        let path = run_dir.join("metrics.jsonl");
+        let log = MetricsLog::open(&path, done).map_err(|e| TrainError::Io {
+            path,
+            message: e.to_string(),
+        })?;
+        let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {msg}  ETA {eta}",
+            )
+            .expect("the template is valid"),
+        );
+        bar.set_position(done);
+        Ok(Logger {
+            log,
+            bar,
+            total,
+            quiet_every: (total / 10).max(1),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        self.log.path()
+    }
+
+    /// Prints `text` to stdout without tearing the bar.
+    pub fn print(&self, text: &str) {
+        self.bar.suspend(|| print!("{text}"));
+    }
+
+    /// Writes the line of a step and shows it.
+    pub fn step(&mut self, m: &StepMetrics) -> Result<(), TrainError> {
+        self.log.write(m).map_err(|e| TrainError::Io {
+            path: self.log.path().to_path_buf(),
+            message: e.to_string(),
+        })?;
+        self.bar.set_position(m.step);
+        let line = format!(
+            "loss {:.4}  lr {:.2e}  {:.1} samples/s",
+            m.loss, m.lr, m.samples_per_s
+        );
+        let (step, total) = (m.step, self.total);
+        if self.bar.is_hidden() && (step.is_multiple_of(self.quiet_every) || step == total) {
+            println!("step {step}/{total}  {line}");
+        }
+        self.bar.set_message(line);
+        Ok(())
+    }
+
+    /// The stage is complete.
+    pub fn finish(&self) {
+        self.bar.finish();
+    }
+
+    /// The run stops before the stage is complete: the bar stays where it is.
+    pub fn abandon(&self) {
+        self.bar.abandon();
     }
 }
 

@@ -1,29 +1,15 @@
-//! Data parallelism over several devices: one model replica per device, each micro-batch of a
-//! step on its own replica in its own thread (the first on the calling one), gradients gathered
-//! onto the first device and summed there in a fixed order, one optimizer step, replicas
-//! refreshed from the result.
+//! Data parallelism over several devices: one model replica per device, the work of each on its
+//! own thread (the first on the calling one), gradients gathered onto the first device, the
+//! replicas refreshed from the model the optimizer updated. What each replica computes, and how
+//! the gradients are summed, is [`crate::step::train_step`]'s.
 //!
-//! Micro-batch `m` of replica `r` is the step's micro-batch `m·R + r`, with that index's random
-//! draws and a loss scaled by 1/(R·accumulation), so R replicas with accumulation A compute
-//! exactly what one device computes with accumulation R·A (tested bit for bit on CPU replicas).
 //! Burn 0.22's collectives (`burn::tensor::distributed::all_reduce`) exist only on its CubeCL
 //! backends, so the gather is a device-to-device copy rather than an all-reduce.
 
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
-use stpi_losses::{LossError, LossLog, LossWeights};
 use stpi_model::stpi::StPi;
-
-use crate::batch::ModelBatch;
-use crate::objective::{Draw, objective};
-
-/// What one micro-batch produced; `grads` is `None` when the loss was not finite (nothing is
-/// backpropagated then).
-pub struct MicroResult {
-    pub log: LossLog,
-    pub grads: Option<GradientsParams>,
-}
 
 pub struct Replicas {
     /// Autodiff devices, the first holding the model the optimizer updates.
@@ -65,52 +51,30 @@ impl Replicas {
             .collect();
     }
 
-    /// Runs `batches[r]` on replica r (all in parallel when there are several), each loss
-    /// multiplied by `scale` before its backward pass.
-    pub fn run(
+    /// `work(replica r, inputs[r])` for every replica (all in parallel when there are several),
+    /// the results in replica order.
+    pub fn run<T: Send, R: Send>(
         &self,
         model: &StPi,
-        batches: &[ModelBatch],
-        weights: &LossWeights,
-        draws: &[Draw],
-        scale: f64,
-    ) -> Result<Vec<MicroResult>, LossError> {
-        let one = |replica: &StPi, batch: &ModelBatch, draw: Draw| {
-            let breakdown = objective(replica, batch, weights, draw)?;
-            let log = breakdown.to_log();
-            if !log.total.is_finite() {
-                return Ok(MicroResult { log, grads: None });
-            }
-            let loss = if scale == 1.0 {
-                breakdown.total
-            } else {
-                breakdown.total.mul_scalar(scale)
-            };
-            let grads = GradientsParams::from_grads(loss.backward(), replica);
-            let grads = if replica.devices().first() == Some(&self.gather) {
-                grads
-            } else {
-                grads.to_device(&self.gather, replica)
-            };
-            Ok(MicroResult {
-                log,
-                grads: Some(grads),
-            })
-        };
-        if batches.len() == 1 {
-            return Ok(vec![one(model, &batches[0], draws[0])?]);
+        inputs: Vec<T>,
+        work: impl Fn(&StPi, T) -> R + Sync,
+    ) -> Vec<R> {
+        let mut inputs = inputs.into_iter();
+        let first = inputs.next().expect("one input per replica");
+        if inputs.len() == 0 {
+            return vec![work(model, first)];
         }
         // Replica 0 runs on this thread, which may be one of the kernels' pool threads
         // (`on_compute_pool`): waiting in `join` would leave that thread idle.
         std::thread::scope(|scope| {
+            let work = &work;
             let others: Vec<_> = self
                 .others
                 .iter()
-                .zip(&batches[1..])
-                .zip(&draws[1..])
-                .map(|((replica, batch), draw)| scope.spawn(move || one(replica, batch, *draw)))
+                .zip(inputs)
+                .map(|(replica, input)| scope.spawn(move || work(replica, input)))
                 .collect();
-            let first = one(model, &batches[0], draws[0]);
+            let first = work(model, first);
             std::iter::once(first)
                 .chain(
                     others
@@ -119,5 +83,14 @@ impl Replicas {
                 )
                 .collect()
         })
+    }
+
+    /// `replica`'s gradients on the first device, where they are summed.
+    pub fn gather(&self, grads: GradientsParams, replica: &StPi) -> GradientsParams {
+        if replica.devices().first() == Some(&self.gather) {
+            grads
+        } else {
+            grads.to_device(&self.gather, replica)
+        }
     }
 }

@@ -1,30 +1,28 @@
 //! One stage of the recipe, from config to final checkpoint. Every decision (what trains, the
 //! loss weights, the learning rate of each group, when to save) is made from the config before
-//! the loop ([`crate::setup`]); a step reads top to bottom: batch → forward → losses → backward
-//! → clip → step, then the loop logs and maybe checkpoints.
+//! the loop ([`crate::setup`]); each pass of the loop is batch → [`train_step`] → the
+//! non-finite policy → the log → a checkpoint when one is due.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::GradientsAccumulator;
 use burn::tensor::Device;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use stpi_data::loader::Loader;
 use stpi_model::groups::{Group, set_trainable};
 use stpi_model::import::save_safetensors;
 use stpi_model::stpi::StPi;
 
-use crate::checkpoint::{self, CheckpointError, Contents, Retention, TrainerState};
-use crate::config::{ConfigError, Phase};
-use crate::metrics::{LossSums, MetricsLog};
-use crate::objective::Draw;
-use crate::optimizer::{clip_factor, global_grad_norm};
+use crate::checkpoint::{self, CheckpointError, Contents, TrainerState};
+use crate::config::{ConfigError, Phase, TrainConfig};
+use crate::metrics::Logger;
 use crate::replicas::Replicas;
+use crate::retention::Retention;
 use crate::schedule::Schedule;
 use crate::setup::{Setup, setup};
 use crate::signals::{StopRequest, StopSignal};
+use crate::skip::{Halt, SkipPolicy};
+use crate::step::{Step, StepError, Unwatched, train_step};
 use crate::table::group_table;
 
 #[derive(Clone, Debug)]
@@ -70,6 +68,15 @@ pub enum TrainError {
     Model(#[from] stpi_model::ModelError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Step(#[from] StepError),
+    /// 1-based `step`; `last_good` says which checkpoint the run can go back to.
+    #[error("step {step}: {halt} ({last_good}). {}", halt.advice())]
+    Halted {
+        step: u64,
+        halt: Halt,
+        last_good: String,
+    },
     #[error("{0}")]
     Refused(String),
     #[error("{}: {message}", path.display())]
@@ -83,8 +90,8 @@ pub(crate) fn refused(message: impl Into<String>) -> TrainError {
 /// Runs (or continues) one stage. `stop` is raised by Ctrl-C or SIGTERM
 /// ([`crate::signals::listen`]).
 pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
-    let replicas = Replicas::new(&options.devices);
-    let (run, mut model) = setup(options, replicas.device(0))?;
+    let mut replicas = Replicas::new(&options.devices);
+    let (mut run, mut model) = setup(options, replicas.device(0))?;
     let total = run.total_steps();
     if let Some(dir) = &run.resumed {
         println!("resuming {} at step {} of {total}", dir.display(), run.step);
@@ -93,106 +100,76 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
             return Ok(Outcome::Finished(dir.clone()));
         }
     }
-    let metrics_path = run.run_dir.join("metrics.jsonl");
-    let mut metrics = MetricsLog::open(&metrics_path, run.step).map_err(|e| TrainError::Io {
-        path: metrics_path.clone(),
-        message: e.to_string(),
-    })?;
-    let mut trainer = Trainer {
-        loader: run.loader()?,
-        schedule: Schedule::new(&run.config().schedule, total),
-        group_lr: run
-            .config()
-            .optim
-            .group_lr
-            .iter()
-            .map(|(name, lr)| (name.parse().expect("validated with the config"), *lr))
-            .collect(),
-        run,
-        replicas,
-    };
-    let progress = progress_bar(total, trainer.run.step);
-    let quiet_every = (total / 10).max(1);
-    let mut phase = usize::MAX;
-    let mut last_saved = None;
-    let mut skips = SkipBudget::new(
-        &trainer.run.config().skip_nonfinite,
+    let mut loader = run.loader()?;
+    let mut logger = Logger::open(&run.run_dir, run.step, total)?;
+    let rates = LearningRates::new(run.config(), total);
+    let retention = Retention::new(&run.config().checkpoint, total);
+    let mut skips = SkipPolicy::new(
+        &run.config().skip_nonfinite,
+        options.skip_nonfinite,
         total,
-        trainer.run.skipped,
+        run.skipped,
     );
-
-    while trainer.run.step < total {
-        if phase_at(&trainer.run.phases, trainer.run.step) != phase {
-            phase = phase_at(&trainer.run.phases, trainer.run.step);
+    let (mut phase, mut last_saved) = (usize::MAX, None);
+    while run.step < total {
+        if phase_at(&run.phases, run.step) != phase {
+            phase = phase_at(&run.phases, run.step);
             let table;
-            (model, table) = trainer.enter_phase(model, phase);
-            progress.suspend(|| print!("{table}"));
+            (model, table) = enter_phase(model, &run, phase, &mut replicas);
+            logger.print(&table);
         }
-        let started = Instant::now();
+        let (started, index) = (Instant::now(), run.step);
+        let lr = |path: &str| rates.of(path, index);
+        let step = step_of(&run, phase, &lr);
+        let mut next_batch = |device: &Device| {
+            let batch = loader.next_batch()?;
+            run.cursor = batch.cursor;
+            run.builder.build(&batch, device)
+        };
         let report;
-        (model, report) = trainer.step(model, phase)?;
-        let run = &mut trainer.run;
-        check_finite(&report, options.skip_nonfinite, &mut skips, run)?;
-        if report.nonfinite.is_some() {
-            run.skipped += 1;
-        }
-        run.step += 1;
-        let step = run.step;
+        (model, report) = train_step(
+            model,
+            &step,
+            &mut replicas,
+            &mut run.optim,
+            &mut next_batch,
+            &Unwatched,
+        )?;
+        skips
+            .after(&report.update)
+            .map_err(|halt| halted(&run, halt))?;
+        (run.step, run.skipped) = (index + 1, skips.skipped());
+        let recipe = run.phases[phase].recipe.code();
+        let seconds = started.elapsed().as_secs_f64();
+        logger.step(&report.metrics(run.step, recipe, rates.base(index), seconds))?;
 
-        let m = report.sums.metrics(
-            step,
-            run.phases[phase].recipe.code(),
-            report.lr,
-            report.grad_norm,
-            report.samples as f64 / started.elapsed().as_secs_f64().max(1e-9),
-            report.nonfinite.is_some(),
-        );
-        metrics.write(&m).map_err(|e| TrainError::Io {
-            path: metrics_path.clone(),
-            message: e.to_string(),
-        })?;
-        progress.set_position(step);
-        let line = format!(
-            "loss {:.4}  lr {:.2e}  {:.1} samples/s",
-            m.loss, m.lr, m.samples_per_s
-        );
-        if progress.is_hidden() && (step.is_multiple_of(quiet_every) || step == total) {
-            println!("step {step}/{total}  {line}");
-        }
-        progress.set_message(line);
-
-        let every = run.config().checkpoint.every;
-        let stop_after = options.stop_after.is_some_and(|s| step >= s);
-        let signal = stop.get();
-        if (every > 0 && step.is_multiple_of(every))
-            || step == total
-            || stop_after
-            || signal.is_some()
-        {
-            let dir = save(run, &model)?;
-            progress.suspend(|| println!("saved {}", dir.display()));
-            last_saved = Some(dir.clone());
-            // A signal during the last step leaves nothing to resume: finish the stage.
-            if step < total {
-                if let Some(signal) = signal {
-                    progress.abandon();
-                    return Ok(Outcome::Interrupted { dir, signal });
-                }
-                if stop_after {
-                    progress.abandon();
-                    return Ok(Outcome::Stopped(dir));
-                }
+        let early = stops_early(run.step, total, options.stop_after, stop);
+        if retention.due(run.step) || early.is_some() {
+            let dir = save(&run, &model, retention)?;
+            logger.print(&format!("saved {}\n", dir.display()));
+            if let Some(early) = early {
+                logger.abandon();
+                return Ok(early.outcome(dir));
             }
+            last_saved = Some(dir);
         }
     }
-    progress.finish();
+    logger.finish();
+    finish(&run, &logger, stop)?;
+    Ok(Outcome::Finished(
+        last_saved.expect("the last step always saves"),
+    ))
+}
+
+/// The end of a complete stage: what came during its last step, what it skipped, its loss
+/// curves.
+fn finish(run: &Setup, logger: &Logger, stop: &StopRequest) -> Result<(), TrainError> {
     if let Some(signal) = stop.get() {
         println!(
             "{} came during the last step; the stage is complete",
             signal.name()
         );
     }
-    let run = &trainer.run;
     if run.skipped > 0 {
         println!(
             "{} step(s) skipped for non-finite values (--skip-nonfinite)",
@@ -200,116 +177,66 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
         );
     }
     let plot = run.run_dir.join("loss.png");
-    stpi_data::plot::plot_metrics(&metrics_path, &plot)?;
+    stpi_data::plot::plot_metrics(logger.path(), &plot)?;
     println!("loss curves: {}", plot.display());
-    Ok(Outcome::Finished(
-        last_saved.expect("the last step always saves"),
-    ))
+    Ok(())
 }
 
-/// The run and what its steps need beyond it.
-struct Trainer {
-    run: Setup,
-    replicas: Replicas,
-    loader: Loader,
-    schedule: Schedule,
-    group_lr: BTreeMap<Group, f64>,
+/// The run's next step, in phase `phase`.
+fn step_of<'a>(run: &Setup, phase: usize, lr: &'a dyn Fn(&str) -> f64) -> Step<'a> {
+    let config = run.config();
+    Step {
+        index: run.step,
+        seed: config.seed,
+        weights: run.phases[phase].loss,
+        accumulation: config.optim.accumulation,
+        clip_norm: config.optim.clip_norm,
+        lr,
+    }
 }
 
-/// What one optimizer step did.
-struct StepReport {
-    sums: LossSums,
-    /// Before clipping; NaN when the loss was already non-finite.
-    grad_norm: f64,
-    /// The base rate at this step (groups with their own rate are scaled alike).
-    lr: f64,
-    samples: usize,
-    /// What was not finite, when the update was not applied.
-    nonfinite: Option<String>,
-    /// The first parameter the applied update left non-finite.
-    diverged: Option<String>,
+/// Why the run stops before its stage is complete.
+enum Early {
+    Signal(StopSignal),
+    StopAfter,
 }
 
-/// How many more non-finite steps `--skip-nonfinite` may skip ([`crate::config::SkipConfig`]).
-#[derive(Debug)]
-struct SkipBudget {
-    max_consecutive: u64,
-    max_total: u64,
-    consecutive: u64,
+impl Early {
+    fn outcome(self, dir: PathBuf) -> Outcome {
+        match self {
+            Early::Signal(signal) => Outcome::Interrupted { dir, signal },
+            Early::StopAfter => Outcome::Stopped(dir),
+        }
+    }
+}
+
+/// Whether the run stops once `step` of `total` steps are done. A signal during the last step
+/// leaves nothing to resume: the stage finishes.
+fn stops_early(
+    step: u64,
     total: u64,
-}
-
-impl SkipBudget {
-    /// `skipped`: what the run skipped before it was resumed.
-    fn new(config: &crate::config::SkipConfig, total_steps: u64, skipped: u64) -> Self {
-        SkipBudget {
-            max_consecutive: config.max_consecutive,
-            max_total: config.max_total_for(total_steps),
-            consecutive: 0,
-            total: skipped,
-        }
+    stop_after: Option<u64>,
+    stop: &StopRequest,
+) -> Option<Early> {
+    let signal = stop.get();
+    if step >= total {
+        return None;
     }
-
-    /// Counts one more skipped step; the limit it passes, if any.
-    fn skip(&mut self) -> Result<(), String> {
-        self.consecutive += 1;
-        self.total += 1;
-        if self.consecutive > self.max_consecutive {
-            return Err(format!(
-                "{} steps in a row were non-finite (skip_nonfinite.max_consecutive = {})",
-                self.consecutive, self.max_consecutive
-            ));
-        }
-        if self.total > self.max_total {
-            return Err(format!(
-                "{} steps of the stage were non-finite (skip_nonfinite.max_total = {})",
-                self.total, self.max_total
-            ));
-        }
-        Ok(())
-    }
-
-    /// A step whose update was applied ends a run of skips.
-    fn applied(&mut self) {
-        self.consecutive = 0;
+    match signal {
+        Some(signal) => Some(Early::Signal(signal)),
+        None => stop_after
+            .is_some_and(|s| step >= s)
+            .then_some(Early::StopAfter),
     }
 }
 
-/// Whether the run may go on after `report`: not when the update left a parameter non-finite,
-/// nor after a non-finite loss or gradient without `--skip-nonfinite` or past its limits.
-fn check_finite(
-    report: &StepReport,
-    skip_nonfinite: bool,
-    skips: &mut SkipBudget,
-    run: &Setup,
-) -> Result<(), TrainError> {
-    let step = run.step + 1;
-    if let Some(path) = &report.diverged {
-        return Err(refused(format!(
-            "step {step}: the update left `{path}` non-finite; stopping without saving it ({}). \
-             Lower the learning rate (optim.lr, optim.group_lr) or the loss weights",
-            last_good(&run.run_dir)
-        )));
+/// The run stops after its step `run.step + 1`.
+fn halted(run: &Setup, halt: Halt) -> TrainError {
+    TrainError::Halted {
+        step: run.step + 1,
+        halt,
+        last_good: last_good(&run.run_dir),
     }
-    let Some(what) = &report.nonfinite else {
-        skips.applied();
-        return Ok(());
-    };
-    if !skip_nonfinite {
-        return Err(refused(format!(
-            "step {step}: non-finite {what}; stopping ({}). Lower the learning rate, check the \
-             data with `stpi-data check`, or pass --skip-nonfinite to skip such batches",
-            last_good(&run.run_dir)
-        )));
-    }
-    skips.skip().map_err(|limit| {
-        refused(format!(
-            "step {step}: non-finite {what}; {limit}, so the run has diverged rather than met a \
-             bad batch; stopping ({}). Lower the learning rate or check the data with \
-             `stpi-data check`",
-            last_good(&run.run_dir)
-        ))
-    })
 }
 
 /// The checkpoint a failed run can go back to, for its message. Every checkpoint is good: a
@@ -320,104 +247,63 @@ fn last_good(run_dir: &Path) -> String {
         .unwrap_or_else(|_| "no checkpoint was saved yet".into())
 }
 
-impl Trainer {
-    /// Freezes by the phase's groups; returns the model and the table to print.
-    fn enter_phase(&mut self, model: StPi, phase: usize) -> (StPi, String) {
-        let run = &self.run;
-        let p = &run.phases[phase];
-        let model = set_trainable(model, &p.trainable);
-        self.replicas.refresh(&model);
-        let table = format!(
-            "phase {} of {}: recipe {}, {} steps, losses {:?}\n{}",
-            phase + 1,
-            run.phases.len(),
-            p.recipe,
-            p.steps,
-            p.loss,
-            group_table(&model, &p.trainable, 0)
-        );
-        (model, table)
+/// Freezes by the phase's groups; returns the model and the table to print.
+fn enter_phase(model: StPi, run: &Setup, phase: usize, replicas: &mut Replicas) -> (StPi, String) {
+    let p = &run.phases[phase];
+    let model = set_trainable(model, &p.trainable);
+    replicas.refresh(&model);
+    let table = format!(
+        "phase {} of {}: recipe {}, {} steps, losses {:?}\n{}",
+        phase + 1,
+        run.phases.len(),
+        p.recipe,
+        p.steps,
+        p.loss,
+        group_table(&model, &p.trainable, 0)
+    );
+    (model, table)
+}
+
+/// Each parameter's learning rate: its group's peak (`optim.group_lr`, else `optim.lr`) times
+/// the schedule's factor.
+struct LearningRates {
+    base: f64,
+    groups: BTreeMap<Group, f64>,
+    schedule: Schedule,
+}
+
+impl LearningRates {
+    fn new(config: &TrainConfig, total_steps: u64) -> Self {
+        LearningRates {
+            base: config.optim.lr,
+            groups: config
+                .optim
+                .group_lr
+                .iter()
+                .map(|(name, lr)| (name.parse().expect("validated with the config"), *lr))
+                .collect(),
+            schedule: Schedule::new(&config.schedule, total_steps),
+        }
     }
 
-    /// One optimizer step: `accumulation` micro-batches per replica, forward, losses and
-    /// backward on each, gradients summed, the global norm clipped, AdamW. Nothing is updated
-    /// when a loss or the gradient norm is not finite.
-    fn step(&mut self, mut model: StPi, phase: usize) -> Result<(StPi, StepReport), TrainError> {
-        let run = &mut self.run;
-        let config = &run.loaded.config;
-        let (step, weights) = (run.step, run.phases[phase].loss);
-        let width = self.replicas.len();
-        let accumulation = config.optim.accumulation;
-        let scale = 1.0 / (accumulation * width) as f64;
+    /// The rate of the parameter at `path` in 0-based step `step`.
+    fn of(&self, path: &str, step: u64) -> f64 {
+        let peak = Group::of(path)
+            .and_then(|g| self.groups.get(&g))
+            .copied()
+            .unwrap_or(self.base);
+        peak * self.schedule.factor(step)
+    }
 
-        let mut accumulator = GradientsAccumulator::new();
-        let mut sums = LossSums::default();
-        let mut nonfinite = None;
-        let mut samples = 0;
-        for micro in 0..accumulation {
-            let mut batches = Vec::with_capacity(width);
-            for r in 0..width {
-                let batch = self.loader.next_batch()?;
-                run.cursor = batch.cursor;
-                batches.push(run.builder.build(&batch, self.replicas.device(r))?);
-            }
-            samples += batches.iter().map(|b| b.samples).sum::<usize>();
-            let draws: Vec<Draw> = (0..width)
-                .map(|r| Draw {
-                    seed: config.seed,
-                    step,
-                    micro: (micro * width + r) as u64,
-                })
-                .collect();
-            let results = self
-                .replicas
-                .run(&model, &batches, &weights, &draws, scale)
-                .map_err(|e| refused(format!("step {}: {e}", step + 1)))?;
-            for result in results {
-                sums.add(&result.log);
-                match result.grads {
-                    None => nonfinite = Some(format!("loss {:?}", result.log)),
-                    Some(grads) => accumulator.accumulate(&model, grads),
-                }
-            }
-        }
-
-        let factor = self.schedule.factor(step);
-        let mut grads = accumulator.grads();
-        let mut grad_norm = f64::NAN;
-        let mut diverged = None;
-        if nonfinite.is_none() {
-            grad_norm = global_grad_norm(&model, &grads);
-            if !grad_norm.is_finite() {
-                nonfinite = Some(format!("gradient norm {grad_norm}"));
-            }
-        }
-        if nonfinite.is_none() {
-            let lr_of = |path: &str| {
-                let peak = Group::of(path)
-                    .and_then(|g| self.group_lr.get(&g))
-                    .copied()
-                    .unwrap_or(config.optim.lr);
-                peak * factor
-            };
-            let clip = clip_factor(grad_norm, config.optim.clip_norm);
-            (model, diverged) = run.optim.step(model, &mut grads, clip, &lr_of);
-            self.replicas.refresh(&model);
-        }
-        let report = StepReport {
-            sums,
-            grad_norm,
-            lr: config.optim.lr * factor,
-            samples,
-            nonfinite,
-            diverged,
-        };
-        Ok((model, report))
+    /// The base rate in step `step`, the one logged (groups with their own rate are scaled
+    /// alike).
+    fn base(&self, step: u64) -> f64 {
+        self.base * self.schedule.factor(step)
     }
 }
 
 /// Writes the run's checkpoint at its current step.
-fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
+fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, CheckpointError> {
     let total = run.total_steps();
     let phase = phase_at(&run.phases, run.step.min(total.saturating_sub(1)));
     let trainer = TrainerState {
@@ -431,7 +317,6 @@ fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
         skipped_nonfinite: run.skipped,
         config_sha256: checkpoint::sha256_hex(run.config_toml.as_bytes()),
     };
-    let config = &run.config().checkpoint;
     let write_model = |p: &Path| save_safetensors(model, p, "", None).map_err(|e| e.to_string());
     let write_optimizer = |p: &Path| run.optim.save(p).map_err(|e| e.to_string());
     // The trainer holds every parameter in f32; safetensors headers and trainer.json add a few
@@ -449,10 +334,7 @@ fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
             norm_stats_json: &run.norm_stats_json,
             size,
         },
-        Retention {
-            keep_last: config.keep_last,
-            keep_every: config.keep_every,
-        },
+        retention,
     )
 }
 
@@ -466,16 +348,4 @@ fn phase_at(phases: &[Phase], step: u64) -> usize {
         }
     }
     phases.len() - 1
-}
-
-fn progress_bar(total: u64, position: u64) -> ProgressBar {
-    let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {msg}  ETA {eta}",
-        )
-        .expect("the template is valid"),
-    );
-    bar.set_position(position);
-    bar
 }
