@@ -154,7 +154,6 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
             last_saved = Some(dir);
         }
     }
-    logger.finish();
     finish(&run, &logger, stop)?;
     Ok(Outcome::Finished(
         last_saved.expect("the last step always saves"),
@@ -164,6 +163,7 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
 /// The end of a complete stage: what came during its last step, what it skipped, its loss
 /// curves.
 fn finish(run: &Setup, logger: &Logger, stop: &StopRequest) -> Result<(), TrainError> {
+    logger.finish();
     if let Some(signal) = stop.get() {
         println!(
             "{} came during the last step; the stage is complete",
