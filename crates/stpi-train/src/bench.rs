@@ -525,3 +525,17 @@ pub fn infer_latency(
         peak_rss_mb: peak_rss_mb(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_timed_step_is_its_three_parts() {
+        let t = training_step(&StPiConfig::tiny(), 1, &Device::flex(), 1, 1);
+        let parts = [t.forward_ms, t.backward_ms, t.optimizer_ms];
+        assert!(parts.iter().all(|&ms| ms > 0.0), "{t:?}");
+        // The parts are consecutive spans inside the step: together at most all of it.
+        assert!(parts.iter().sum::<f64>() <= t.step_ms_median, "{t:?}");
+    }
+}
