@@ -6,6 +6,7 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
+use stpi_config::{Preset, Shape};
 use stpi_kernels::linear;
 
 use crate::dinov2::{Dinov2, Dinov2Config};
@@ -65,19 +66,24 @@ pub struct StPiConfig {
 impl StPiConfig {
     /// The paper-scale model: SigLIP So400m/14, DINOv2-L/14 + 4 registers, Gemma-2B, Gemma-300M.
     pub fn paper() -> Self {
+        let s = Preset::Paper.shape();
         Self {
-            vision: SiglipConfig::so400m_14_224(),
+            vision: SiglipConfig {
+                image_size: s.image_size,
+                ..SiglipConfig::so400m_14_224()
+            },
+            // Its position table is for 518 pixels and is resampled to the input size.
             geometry: Dinov2Config::vitl14_reg4_224(),
             time_encoder: TimeEncoderConfig::paper(),
             llm: GemmaConfig::gemma_2b(),
             expert: GemmaConfig::gemma_300m_expert(),
-            action_dim: 32,
+            action_dim: s.action_dim,
             shape: SampleShape {
-                frames: 4,
-                views: 2,
-                prompts: 3,
+                frames: s.frames,
+                views: s.views,
+                prompts: s.prompts,
                 semantic: 4,
-                horizon: 16,
+                horizon: s.horizon,
                 instruction_tokens: 48,
                 caption_tokens: 16,
                 history_pool: 2,
@@ -91,21 +97,25 @@ impl StPiConfig {
     /// A CPU-sized model with every part present, for tests and smoke runs.
     pub fn tiny() -> Self {
         let llm = GemmaConfig::tiny();
+        let s = Preset::Tiny.shape();
         Self {
-            vision: SiglipConfig::tiny(),
+            vision: SiglipConfig {
+                image_size: s.image_size,
+                ..SiglipConfig::tiny()
+            },
             geometry: Dinov2Config {
-                image_size: SiglipConfig::tiny().image_size,
+                image_size: s.image_size,
                 ..Dinov2Config::tiny()
             },
             time_encoder: TimeEncoderConfig::tiny(),
             expert: GemmaConfig::tiny_expert(),
-            action_dim: 8,
+            action_dim: s.action_dim,
             shape: SampleShape {
-                frames: 2,
-                views: 1,
-                prompts: 2,
+                frames: s.frames,
+                views: s.views,
+                prompts: s.prompts,
                 semantic: 2,
-                horizon: 4,
+                horizon: s.horizon,
                 instruction_tokens: 6,
                 caption_tokens: 4,
                 history_pool: 2,
@@ -114,6 +124,18 @@ impl StPiConfig {
             prompt_mask: PromptMask::Causal,
             observation: Observation::FourD,
             generators: Generators::Both,
+        }
+    }
+
+    /// What one sample holds for this model, as the data side builds it (`stpi_config`).
+    pub fn sample_shape(&self) -> Shape {
+        Shape {
+            frames: self.shape.frames,
+            views: self.shape.views,
+            prompts: self.shape.prompts,
+            horizon: self.shape.horizon,
+            action_dim: self.action_dim,
+            image_size: self.vision.image_size,
         }
     }
 
