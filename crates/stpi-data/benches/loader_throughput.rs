@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use stpi_data::config::DataConfig;
+use stpi_data::config::DataFile;
 use stpi_data::image_io::frames_rgb;
 use stpi_data::loader::{Cursor, Loader, LoaderConfig};
 use stpi_data::preprocess::resize_with_pad;
@@ -13,33 +13,34 @@ use stpi_data::{DataError, Location};
 
 fn main() -> Result<(), DataError> {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets/fixtures.toml");
-    let mut config = DataConfig::read(&path)?;
-    config.sample.window = 4;
-    config.loader = LoaderConfig {
+    let file = DataFile::load(&path)?;
+    let mut sample_config = file.sample_config();
+    sample_config.window = 4;
+    let loader_config = LoaderConfig {
         batch_size: 8,
         workers: std::thread::available_parallelism().map_or(2, |n| n.get()),
         prefetch: 8,
         views: 2,
         image_size: 224,
-        ..config.loader
+        ..file.loader_config()
     };
 
     // Single-thread breakdown over every sample of every source once.
-    let mixture = config.open_sources(&path)?;
+    let mixture = file.data.open_sources()?;
     let (mut targets, mut decode, mut resize, mut n) = (0.0, 0.0, 0.0, 0usize);
     for (source, _) in &mixture.sources {
         for i in 0..source.len() {
             let t0 = Instant::now();
-            let (sample, episode) = source.sample(i, &config.sample)?;
+            let (sample, episode) = source.sample(i, &sample_config)?;
             let t1 = Instant::now();
             let mut images = Vec::new();
-            for view in episode.views.iter().take(config.loader.views) {
+            for view in episode.views.iter().take(loader_config.views) {
                 let at = Location::at(&episode.source);
                 images.extend(frames_rgb(&view.frames, &at, &sample.window_frames)?);
             }
             let t2 = Instant::now();
             for img in &images {
-                std::hint::black_box(resize_with_pad(img, config.loader.image_size));
+                std::hint::black_box(resize_with_pad(img, loader_config.image_size));
             }
             let t3 = Instant::now();
             targets += (t1 - t0).as_secs_f64();
@@ -54,11 +55,11 @@ fn main() -> Result<(), DataError> {
     println!("  resize    {:8.3} ms", 1e3 * resize / n as f64);
 
     // The full loader with its worker threads.
-    let workers = config.loader.workers;
+    let workers = loader_config.workers;
     let mut loader = Loader::start(
-        config.open_sources(&path)?,
-        config.sample.clone(),
-        config.loader.clone(),
+        file.data.open_sources()?,
+        sample_config.clone(),
+        loader_config.clone(),
         Cursor::default(),
     )?;
     let warmup = 4;

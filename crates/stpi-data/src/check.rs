@@ -32,7 +32,7 @@ pub struct Report {
     pub problems: Vec<DataError>,
     /// Facts worth knowing that are not errors (skipped frames, unused descriptions).
     pub notes: Vec<String>,
-    /// The source settings the check used, as lines of a `[[sources]]` table (guesses filled
+    /// The source settings the check used, as lines of a `[[data.sources]]` table (guesses filled
     /// in), so a bare dataset's mapping can be pasted into a config.
     pub mapping: Vec<String>,
     /// Roles no guess could fill, as what to set ([`Mapping::Guessed`] only; from a config
@@ -132,7 +132,7 @@ fn mapping_lines(subtasks: SubtaskMode, features: Option<&LeRobotConfig>) -> Vec
     let Some(f) = features else {
         return lines;
     };
-    lines.push("[sources.features]".into());
+    lines.push("[data.sources.features]".into());
     for (role, reference) in [("ee_pose", &f.ee_pose), ("gripper", &f.gripper)] {
         lines.push(match reference {
             Some(r) => format!("{role} = {}", quoted(r)),
@@ -205,7 +205,7 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
                     for gap in gaps {
                         match mapping {
                             Mapping::Guessed => report.to_set.push(format!(
-                                "`{}` in [sources.features]: {}; found {}",
+                                "`{}` in [data.sources.features]: {}; found {}",
                                 gap.role, gap.expected, gap.found
                             )),
                             Mapping::Config => report

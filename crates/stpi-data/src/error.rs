@@ -120,6 +120,9 @@ pub enum DataError {
         what: String,
         hint: String,
     },
+    /// A config file that does not read: the error names its file, line and field.
+    #[error(transparent)]
+    Config(#[from] stpi_config::ConfigError),
 }
 
 impl DataError {

@@ -19,8 +19,9 @@ use crate::preprocess::resize_with_pad;
 use crate::sample::{Sample, SampleConfig};
 use crate::source::SampleSource;
 
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
-#[serde(default, deny_unknown_fields)]
+/// How batches are built: from a config's `[data]` and the model's shape
+/// ([`crate::config::DataConfig::loader_config`]).
+#[derive(Debug, Clone, PartialEq)]
 pub struct LoaderConfig {
     pub seed: u64,
     pub batch_size: usize,

@@ -7,11 +7,11 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use stpi_data::check::{Mapping, check, detect};
-use stpi_data::config::DataConfig;
+use stpi_data::config::DataFile;
 use stpi_data::loader::{LoaderConfig, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::preview::{render, write_png};
-use stpi_data::sample::SampleConfig;
+use stpi_data::sample::{Sample, SampleConfig};
 use stpi_data::source::SampleSource;
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::{TextTokenizer, TokenSlot};
@@ -27,11 +27,15 @@ use stpi_data::{DataError, Location};
         DROID RLDS TFRecord shards, and ScanNet scenes with ScanRefer/Scan2Cap JSON. Episode \
         datasets take their sub-tasks from the sidecar meta/subtasks.jsonl (SPEC §5.1), or, with \
         `subtasks = \"episode\"` on the source, use each episode as one sub-task.\n\n\
+        A config is a training config (its `[model]` gives the sample shape, its `[data]` the \
+        sources) or a plain data config holding only `seed`, `[model]` and `[data]`; includes \
+        are followed as the trainer follows them.\n\n\
         Typical use:\n  \
         stpi-data check datasets/lerobot_v30_star\n  \
-        stpi-data sample configs/data.toml --index 0 --json\n  \
+        stpi-data check --config configs/stage3.toml\n  \
+        stpi-data sample configs/smoke/stage3.toml --index 0 --json\n  \
         stpi-data sample datasets/fixtures.toml --index 3 --tokenizer datasets/tokenizer/tokenizer.json\n  \
-        stpi-data stats configs/data.toml --out norm_stats.json\n  \
+        stpi-data stats configs/smoke/stage3.toml --out norm_stats.json\n  \
         stpi-data preview datasets/lerobot_v30_star --index 5 --out sheet.png"
 )]
 struct Cli {
@@ -46,19 +50,20 @@ enum Command {
     /// and exits non-zero if there was any. On a bare dataset it prints the feature mapping it
     /// guessed and what is left to set (not problems); with --config every gap is a problem.
     /// A missing sidecar is a problem where the source has `subtasks = "sidecar"` (the
-    /// default); a bare dataset without one is checked with `subtasks = "episode"`.
+    /// default); a bare dataset without one is checked with `subtasks = "episode"`. Inputs a
+    /// config names that do not exist here (a paper-scale dataset) are warnings, not problems.
     Check {
-        /// A dataset folder (LeRobot root, RLDS shard folder or ScanNet root), or a TOML data
-        /// config with --config to check all its sources with their exact settings.
+        /// A dataset folder (LeRobot root, RLDS shard folder or ScanNet root), or a config
+        /// (training or data) with --config to check all its sources with their exact settings.
         dataset: PathBuf,
-        /// Treat DATASET as a data config (TOML) and check each of its sources.
+        /// Treat DATASET as a config (TOML) and check each of its sources.
         #[arg(long)]
         config: bool,
     },
     /// Print the training targets of one sample: instruction, sub-task descriptions, boxes,
     /// durations, action chunk and every mask.
     Sample {
-        /// A TOML data config ([sample], [loader], [[sources]]).
+        /// A training or data config: `[model]` gives the shape, `[data]` the sources.
         config: PathBuf,
         /// Sample number, counting the config's sources one after another in file order.
         #[arg(long, default_value_t = 0)]
@@ -81,7 +86,7 @@ enum Command {
     /// valid action step of the config's episode sources, and warn about near-constant
     /// dimensions that would blow up quantile normalisation.
     Stats {
-        /// A TOML data config.
+        /// A training or data config.
         config: PathBuf,
         /// Where to write norm_stats.json.
         #[arg(long, default_value = "norm_stats.json")]
@@ -91,8 +96,8 @@ enum Command {
     /// columns the views, each frame letterboxed as the model sees it, under a header with the
     /// instruction and the current sub-task.
     Preview {
-        /// A dataset folder (as for `check`), or a TOML data config (a `.toml` file), whose
-        /// [sample] and [loader] settings then give the window, views and tile size.
+        /// A dataset folder (as for `check`), or a config (a `.toml` file), whose `[model]`
+        /// shape then gives the window, views and tile size.
         dataset: PathBuf,
         /// Sample number, counting a config's sources one after another in file order.
         #[arg(long, default_value_t = 0)]
@@ -116,10 +121,18 @@ fn progress(message: &str) -> ProgressBar {
 
 fn run_check(path: &Path, is_config: bool) -> Result<bool, DataError> {
     let (sources, mapping) = if is_config {
-        (
-            DataConfig::read(path)?.resolved_sources(path),
-            Mapping::Config,
-        )
+        let file = DataFile::load(path)?;
+        for missing in file.missing_inputs() {
+            println!("warning: {missing} (not checked)");
+        }
+        if file.data.sources.is_empty() {
+            println!(
+                "note: {}: no [[data.sources]], nothing to check",
+                path.display()
+            );
+        }
+        let present = file.data.sources.into_iter().filter(|s| s.path().exists());
+        (present.collect(), Mapping::Config)
     } else {
         (vec![detect(path)?], Mapping::Guessed)
     };
@@ -133,7 +146,7 @@ fn run_check(path: &Path, is_config: bool) -> Result<bool, DataError> {
         );
         if !report.mapping.is_empty() {
             let how = match mapping {
-                Mapping::Guessed => "guessed without a config; paste into a [[sources]] table",
+                Mapping::Guessed => "guessed without a config; paste into a [[data.sources]] table",
                 Mapping::Config => "from the config, left-out roles guessed",
             };
             println!("  mapping ({how}):");
@@ -187,14 +200,17 @@ struct Slots {
     caption: usize,
 }
 
+/// The instruction's token slot and each prompt's caption slot.
+type Tokens = (TokenSlot, Vec<TokenSlot>);
+
 fn run_sample(
     path: &Path,
     index: usize,
     json: bool,
     slots: Option<Slots>,
 ) -> Result<(), DataError> {
-    let config = DataConfig::read(path)?;
-    for source in config.resolved_sources(path) {
+    let file = DataFile::load(path)?;
+    for source in &file.data.sources {
         if source.subtasks() == Some(SubtaskMode::Episode) {
             // stderr, so that --json output stays one document.
             eprintln!(
@@ -204,9 +220,10 @@ fn run_sample(
             );
         }
     }
-    let mixture = config.open_sources(path)?;
+    let mixture = file.data.open_sources()?;
     let (source, i) = locate(&mixture, index, path)?;
-    let (sample, _) = source.sample(i, &config.sample)?;
+    let sample_config = file.sample_config();
+    let (sample, _) = source.sample(i, &sample_config)?;
     let tokens = match &slots {
         None => None,
         Some(s) => Some((
@@ -219,25 +236,40 @@ fn run_sample(
                 .collect::<Result<Vec<_>, _>>()?,
         )),
     };
-    let mut out = String::new();
-    if json {
-        let mut value = serde_json::to_value(&sample)
-            .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
-        if let Some((instruction, captions)) = &tokens {
-            value["tokens"] =
-                serde_json::json!({ "instruction": instruction, "captions": captions });
-        }
-        out = serde_json::to_string_pretty(&value)
-            .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
-        out.push('\n');
-        print_all(&out);
-        return Ok(());
+    let out = match json {
+        true => sample_json(path, &sample, tokens.as_ref())?,
+        false => summary(
+            source.root(),
+            &sample,
+            sample_config.action_dim,
+            tokens.as_ref(),
+        ),
+    };
+    print_all(&out);
+    Ok(())
+}
+
+/// `sample --json`: the sample, with its token slots under `tokens` when asked for.
+fn sample_json(path: &Path, sample: &Sample, tokens: Option<&Tokens>) -> Result<String, DataError> {
+    let mut value = serde_json::to_value(sample)
+        .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+    if let Some((instruction, captions)) = tokens {
+        value["tokens"] = serde_json::json!({ "instruction": instruction, "captions": captions });
     }
+    let mut out = serde_json::to_string_pretty(&value)
+        .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+    out.push('\n');
+    Ok(out)
+}
+
+/// `sample` without `--json`: one line per target, action rows cut to their 8 real dims.
+fn summary(root: &Path, sample: &Sample, dim: usize, tokens: Option<&Tokens>) -> String {
+    let mut out = String::new();
     let mut line = |text: String| {
         out.push_str(&text);
         out.push('\n');
     };
-    line(format!("dataset      {}", source.root().display()));
+    line(format!("dataset      {}", root.display()));
     line(format!(
         "episode      {}  frame {}",
         sample.episode, sample.frame
@@ -261,7 +293,6 @@ fn run_sample(
             ),
         });
     }
-    let dim = config.sample.action_dim;
     for (h, valid) in sample.actions.step_mask.iter().enumerate() {
         let row = &sample.actions.values[h * dim..h * dim + 8];
         line(match valid {
@@ -269,7 +300,7 @@ fn run_sample(
             false => format!("action {h:<3}   (masked)"),
         });
     }
-    if let Some((instruction, captions)) = &tokens {
+    if let Some((instruction, captions)) = tokens {
         let show = |slot: &TokenSlot| {
             let valid: Vec<u32> = slot.ids[..slot.len()].to_vec();
             let cut = match slot.truncated {
@@ -286,8 +317,7 @@ fn run_sample(
             });
         }
     }
-    print_all(&out);
-    Ok(())
+    out
 }
 
 /// Writes `text` to stdout; a closed pipe (`stpi-data sample … | head`) ends the output quietly
@@ -307,8 +337,9 @@ fn print_all(text: &str) {
 fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Result<(), DataError> {
     let is_config = path.extension().is_some_and(|e| e == "toml");
     let (mixture, sample_config, loader) = if is_config {
-        let config = DataConfig::read(path)?;
-        (config.open_sources(path)?, config.sample, config.loader)
+        let file = DataFile::load(path)?;
+        let mixture = file.data.open_sources()?;
+        (mixture, file.sample_config(), file.loader_config())
     } else {
         let source = detect(path)?.open()?;
         let mixture = Mixture {
@@ -339,16 +370,16 @@ fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Resu
 const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper", "dt"];
 
 fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
-    let config = DataConfig::read(path)?;
+    let file = DataFile::load(path)?;
     let mut rows = Columns::default();
-    for source in &config.resolved_sources(path) {
+    for source in &file.data.sources {
         if let Some(episodes) = source.open_episodes()? {
             gather_actions(&episodes, &progress("episodes"), &mut rows)?;
         }
     }
     if rows.is_empty() {
         return Err(DataError::invalid(
-            Location::at(path).field("sources"),
+            Location::at(path).field("data.sources"),
             "an episode source with action steps",
             "none",
         ));

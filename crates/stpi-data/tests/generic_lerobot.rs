@@ -46,12 +46,13 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// A data config over `dataset` with the given `[[sources]]` lines, horizon 4.
+/// A data config over `dataset` with the given `[[data.sources]]` lines, horizon 4.
 fn config(dir: &Path, dataset: &Path, source_lines: &str) -> PathBuf {
     let path = dir.join("data.toml");
     let text = format!(
-        "[sample]\nwindow = 2\nstride = 1\nprompts = 2\nhorizon = 4\naction_dim = 32\n\n\
-         [[sources]]\nkind = \"lerobot\"\npath = {:?}\n{source_lines}\n",
+        "[model]\npreset = \"paper\"\nframes = 2\nprompts = 2\nhorizon = 4\n\n\
+         [data]\nbatch_size = 1\n\n\
+         [[data.sources]]\nkind = \"lerobot\"\npath = {:?}\n{source_lines}\n",
         dataset.to_str().unwrap()
     );
     std::fs::write(&path, text).unwrap();
@@ -116,7 +117,7 @@ fn check_without_a_config_reports_a_gap_as_what_to_set() {
     assert!(out.status.success(), "{stdout}");
     assert!(stdout.contains("# gripper = ?"), "{stdout}");
     assert!(
-        stdout.contains("to set: `gripper` in [sources.features]"),
+        stdout.contains("to set: `gripper` in [data.sources.features]"),
         "{stdout}"
     );
     assert!(
@@ -155,7 +156,7 @@ fn check_with_a_config_makes_every_gap_a_problem() {
     let set = config(
         &dir,
         &root,
-        "subtasks = \"episode\"\n[sources.features]\ngripper = \"observation.state[finger]\"",
+        "subtasks = \"episode\"\n[data.sources.features]\ngripper = \"observation.state[finger]\"",
     );
     let (out, stdout, _) = run(&["check", "--config", set.to_str().unwrap()]);
     assert!(out.status.success(), "{stdout}");
@@ -218,7 +219,7 @@ fn sample_reads_the_gripper_inside_a_vector_feature() {
     // the command, closes a frame earlier.
     let measured = |reference: &str| {
         let lines = format!(
-            "subtasks = \"episode\"\n[sources.features]\nee_pose = \"observation.state[0:6]\"\n\
+            "subtasks = \"episode\"\n[data.sources.features]\nee_pose = \"observation.state[0:6]\"\n\
              gripper = \"{reference}\""
         );
         sample_json(&config(&dir, &generic(), &lines), 2)
@@ -239,7 +240,7 @@ fn sample_reads_the_gripper_inside_a_vector_feature() {
     let bad = config(
         &dir,
         &generic(),
-        "subtasks = \"episode\"\n[sources.features]\ngripper = \"observation.state[7]\"",
+        "subtasks = \"episode\"\n[data.sources.features]\ngripper = \"observation.state[7]\"",
     );
     let (out, _, stderr) = run(&["sample", bad.to_str().unwrap()]);
     assert!(!out.status.success());

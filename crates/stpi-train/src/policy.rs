@@ -83,7 +83,7 @@ impl Policy {
         })?;
         if let Some(root) = &options.root {
             let data = &mut trained.config.data;
-            data.tokenizer = root.join(&data.tokenizer);
+            data.tokenizer = data.tokenizer.as_ref().map(|t| root.join(t));
             for source in &mut data.sources {
                 *source = source.resolved(root);
             }
@@ -94,7 +94,12 @@ impl Policy {
             check_action_stats(&norm_path, stats)?;
         }
         let config_path = trained.dir.join(checkpoint::CONFIG);
-        let tokenizer_path = &trained.config.data.tokenizer;
+        let Some(tokenizer_path) = &trained.config.data.tokenizer else {
+            return Err(refused(format!(
+                "{}: no data.tokenizer",
+                config_path.display()
+            )));
+        };
         let tokenizer = TextTokenizer::open(tokenizer_path).map_err(|e| {
             refused(format!(
                 "{e} (data.tokenizer in {}; {RELATIVE})",

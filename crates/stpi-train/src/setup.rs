@@ -9,9 +9,8 @@ use std::path::{Path, PathBuf};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
-use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
+use stpi_data::loader::{Cursor, Loader, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
-use stpi_data::sample::SampleConfig;
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::import::{Checkpoint, Layout, import_into};
@@ -20,9 +19,10 @@ use stpi_model::stpi::{StPi, StPiConfig};
 
 use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, TrainerState};
-use crate::config::{FieldPath, LoadedConfig, Phase, StageNumber, TrainConfig, model_config};
+use crate::config::{FieldPath, LoadedConfig, Phase, TrainConfig, model_config};
 use crate::optimizer::AdamW;
 use crate::run_folder;
+use crate::stage::StageNumber;
 use crate::train::{ResumeFrom, TrainError, TrainOptions, refused};
 use crate::trained::{Trained, load_native};
 
@@ -69,22 +69,10 @@ impl Setup {
                 );
             }
         }
-        let m = &self.model_config;
-        let sample = SampleConfig {
-            window: m.shape.frames,
-            stride: config.data.stride,
-            prompts: m.shape.prompts,
-            horizon: m.shape.horizon,
-            action_dim: m.action_dim,
-        };
-        let loader = LoaderConfig {
-            seed: config.seed,
-            batch_size: config.data.batch_size,
-            workers: config.data.workers,
-            prefetch: config.data.prefetch,
-            views: m.shape.views,
-            image_size: m.vision.image_size as u32,
-        };
+        // Built as `stpi-data sample` builds them from the same file, so it shows these samples.
+        let shape = self.model_config.sample_shape();
+        let sample = config.data.sample_config(&shape);
+        let loader = config.data.loader_config(config.seed, &shape);
         Ok(Loader::start(mixture, sample, loader, self.cursor)?)
     }
 }
@@ -93,13 +81,7 @@ impl Setup {
 /// `--dry-run` calls it too, so that this is found before a run.
 pub fn open_mixture(loaded: &LoadedConfig) -> Result<Mixture, TrainError> {
     let data = &loaded.config.data;
-    let mixture = Mixture {
-        sources: data
-            .sources
-            .iter()
-            .map(|s| Ok((s.open()?, s.weight())))
-            .collect::<stpi_data::Result<_>>()?,
-    };
+    let mixture = data.open_sources()?;
     let samples = mixture.epoch_len();
     if data.batch_size > samples {
         return Err(loaded
@@ -190,7 +172,8 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
             )
             .into());
     }
-    let tokenizer = TextTokenizer::open(&config.data.tokenizer)?;
+    let tokenizer_path = loaded.tokenizer()?;
+    let tokenizer = TextTokenizer::open(tokenizer_path)?;
     let vocab = model_config.llm.vocab_size.unwrap_or(0);
     if tokenizer.vocab_size() > vocab {
         return Err(loaded
@@ -198,7 +181,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
                 &FieldPath::parse("data.tokenizer"),
                 format!(
                     "{} has {} tokens but the model's vocabulary has {vocab} rows",
-                    config.data.tokenizer.display(),
+                    tokenizer_path.display(),
                     tokenizer.vocab_size()
                 ),
             )

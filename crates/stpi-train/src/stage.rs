@@ -1,5 +1,6 @@
 //! The paper's three-stage recipe (SPEC §6) as data: which parameter groups each stage and
-//! phase trains. Everything not listed is frozen.
+//! phase trains. Everything not listed is frozen. A stage as a config or `--stage` names it
+//! ([`StageNumber`]) runs one recipe row ([`Stage`]), or two for stage 2.
 
 use std::fmt;
 
@@ -92,6 +93,44 @@ impl fmt::Display for Stage {
             Stage::BehaviourPlanning => "2a (behaviour planning)",
             Stage::TemporalPlanning => "2b (temporal planning)",
             Stage::RoboticFineTuning => "3 (robotic fine-tuning)",
+        })
+    }
+}
+
+/// A stage as `--stage` names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StageNumber {
+    One,
+    Two,
+    Three,
+}
+
+impl StageNumber {
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text {
+            "1" => Ok(StageNumber::One),
+            "2" => Ok(StageNumber::Two),
+            "3" => Ok(StageNumber::Three),
+            other => Err(format!("unknown stage `{other}`; expected 1, 2 or 3")),
+        }
+    }
+
+    /// The recipe rows of SPEC §6 a stage's phases may follow.
+    pub fn recipes(self) -> &'static [Stage] {
+        match self {
+            StageNumber::One => &[Stage::RepresentationAlignment],
+            StageNumber::Two => &[Stage::BehaviourPlanning, Stage::TemporalPlanning],
+            StageNumber::Three => &[Stage::RoboticFineTuning],
+        }
+    }
+}
+
+impl fmt::Display for StageNumber {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            StageNumber::One => "1",
+            StageNumber::Two => "2",
+            StageNumber::Three => "3",
         })
     }
 }

@@ -279,3 +279,37 @@ fn shapes_that_no_device_could_hold_are_refused_naming_the_field() {
         "{text}"
     );
 }
+
+#[test]
+fn the_data_tool_reads_every_config_as_the_trainer_does() {
+    use stpi_data::config::DataFile;
+    use stpi_train::config::LoadedConfig;
+    let mut configs = Vec::new();
+    for dir in ["configs", "configs/smoke", "configs/ablations"] {
+        for entry in std::fs::read_dir(root().join(dir)).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                configs.push(path);
+            }
+        }
+    }
+    let mut compared = 0;
+    for path in configs {
+        let file = DataFile::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        // Include fragments (paper.toml, smoke/common.toml) are no training config of their own.
+        let Ok(loaded) = LoadedConfig::load(&path) else {
+            continue;
+        };
+        let shape = loaded.model().unwrap().sample_shape();
+        let data = &loaded.config.data;
+        assert_eq!(file.shape, shape, "{}", path.display());
+        assert_eq!(file.data, *data, "{}", path.display());
+        assert_eq!(file.sample_config(), data.sample_config(&shape));
+        assert_eq!(
+            file.loader_config(),
+            data.loader_config(loaded.config.seed, &shape)
+        );
+        compared += 1;
+    }
+    assert!(compared >= 6, "{compared} configs compared");
+}

@@ -1,25 +1,4 @@
-//! The data section of a run: sample shape, loader settings and the sources mixed by weight,
-//! read from TOML. Source paths are relative to the config file.
-//!
-//! ```toml
-//! [sample]          # SPEC §1 symbols; defaults are the paper's
-//! window = 4
-//! horizon = 16
-//!
-//! [loader]
-//! seed = 0
-//! batch_size = 32
-//!
-//! [[sources]]
-//! kind = "lerobot"               # or "rlds", "scannet"
-//! path = "../datasets/lerobot_v30_star"
-//! weight = 1.0
-//! subtasks = "sidecar"           # or "episode": see `subtasks` for the rule
-//! [sources.features]             # lerobot: which features are pose, gripper, views
-//! ee_pose = "observation.ee_pose"
-//! gripper = "observation.state[gripper]"   # an element of a vector feature, by name or index
-//! views = ["observation.images.exterior", "observation.images.wrist"]
-//! ```
+//! One `[[data.sources]]` table: a dataset, its mixing weight and how to read it.
 //!
 //! A LeRobot role left out is guessed from `meta/info.json` (`lerobot::roles`).
 
@@ -28,24 +7,12 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{DataError, Location, Result, read_text};
+use crate::error::{DataError, Location, Result};
 use crate::lerobot::{LeRobotConfig, LeRobotDataset};
-use crate::loader::{LoaderConfig, Mixture};
 use crate::rlds::{RldsConfig, RldsDataset};
-use crate::sample::SampleConfig;
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
 use crate::source::{EpisodeReader, EpisodeSource, SampleSource};
 use crate::subtasks::SubtaskMode;
-
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DataConfig {
-    #[serde(default = "SampleConfig::paper")]
-    pub sample: SampleConfig,
-    #[serde(default)]
-    pub loader: LoaderConfig,
-    pub sources: Vec<SourceConfig>,
-}
 
 fn one() -> f64 {
     1.0
@@ -170,36 +137,5 @@ impl SourceConfig {
                 "none",
             )),
         }
-    }
-}
-
-impl DataConfig {
-    pub fn read(path: &Path) -> Result<Self> {
-        let text = read_text(path)?;
-        let config: DataConfig = toml::from_str(&text)
-            .map_err(|e| DataError::malformed(Location::at(path), "TOML", e))?;
-        if config.sources.is_empty() {
-            return Err(DataError::invalid(
-                Location::at(path).field("sources"),
-                "at least one [[sources]] table",
-                "none",
-            ));
-        }
-        Ok(config)
-    }
-
-    /// The sources with paths resolved against the config file's folder.
-    pub fn resolved_sources(&self, config_path: &Path) -> Vec<SourceConfig> {
-        let base = config_path.parent().unwrap_or(Path::new("."));
-        self.sources.iter().map(|s| s.resolved(base)).collect()
-    }
-
-    pub fn open_sources(&self, config_path: &Path) -> Result<Mixture> {
-        let sources = self
-            .resolved_sources(config_path)
-            .iter()
-            .map(|s| Ok((s.open()?, s.weight())))
-            .collect::<Result<_>>()?;
-        Ok(Mixture { sources })
     }
 }
