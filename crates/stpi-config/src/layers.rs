@@ -91,10 +91,13 @@ impl Layers {
     pub fn field_error(&self, field: &FieldPath, message: impl Into<String>) -> ConfigError {
         // The file that sets the whole field wins; else the first that sets part of it (the
         // table a missing key belongs in); else the named file.
-        let found: Vec<_> = (self.files.iter())
+        let found: Vec<_> = self
+            .files
+            .iter()
             .filter_map(|(path, text)| locate(text, field).map(|(line, whole)| (path, line, whole)))
             .collect();
-        let (path, line) = (found.iter())
+        let (path, line) = found
+            .iter()
             .find(|(_, _, whole)| *whole)
             .or(found.first())
             .map_or((&self.files[0].0, None), |(path, line, _)| {

@@ -18,7 +18,7 @@ pub enum Preset {
 }
 
 /// What one sample holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Shape {
     /// W: frames in the observation window.
     pub frames: usize,

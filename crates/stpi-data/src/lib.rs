@@ -13,7 +13,8 @@
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
-//!   [`config`] reads it all from TOML;
+//!   [`config`] reads it all from the `[data]` of a training or data config (one dialect,
+//!   layered by `stpi-config`, with the sample shape from `[model]`);
 //! - the `stpi-data` tool: [`check`], [`preview`] (contact sheets), plus `sample` and `stats`
 //!   in `main.rs`;
 //! - for the trainer: [`plot`] (loss curves from metrics.jsonl as a PNG);

@@ -164,26 +164,22 @@ impl Policy {
 
     /// The sample shape the model was trained on (W, stride, K, H, action width).
     pub fn sample_config(&self) -> SampleConfig {
-        let c = &self.trained.model_config;
-        SampleConfig {
-            window: c.shape.frames,
-            stride: self.trained.config.data.stride,
-            prompts: c.shape.prompts,
-            horizon: c.shape.horizon,
-            action_dim: c.action_dim,
-        }
+        let shape = self.trained.model_config.sample_shape();
+        self.trained.config.data.sample_config(&shape)
     }
 
     /// Image size and views as the loader produced them in training.
     pub fn loader_config(&self, batch_size: usize) -> LoaderConfig {
-        let c = &self.trained.model_config;
+        let shape = self.trained.model_config.sample_shape();
         LoaderConfig {
-            seed: self.trained.config.seed,
             batch_size,
             workers: 1,
             prefetch: 1,
-            views: c.shape.views,
-            image_size: c.vision.image_size as u32,
+            ..self
+                .trained
+                .config
+                .data
+                .loader_config(self.trained.config.seed, &shape)
         }
     }
 

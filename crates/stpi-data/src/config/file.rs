@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 use stpi_config::shape::MODEL_SWITCHES;
-use stpi_config::{ConfigError, Layers, ModelShape, Shape};
+use stpi_config::{ConfigError, Invalid, Layers, ModelShape, Shape};
 
 use super::{DataConfig, PATH_FIELDS};
 use crate::loader::LoaderConfig;
@@ -49,7 +49,9 @@ pub struct DataFile {
 impl DataFile {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let layers = Layers::load(path, &PATH_FIELDS)?;
-        let skip: Vec<String> = (TRAINER_SECTIONS.iter().map(|s| s.to_string()))
+        let skip: Vec<String> = TRAINER_SECTIONS
+            .iter()
+            .map(|s| s.to_string())
             .chain(MODEL_SWITCHES.iter().map(|s| format!("model.{s}")))
             .collect();
         let skip: Vec<&str> = skip.iter().map(String::as_str).collect();
@@ -85,12 +87,13 @@ impl DataFile {
     /// The inputs the file names that do not exist, each as an error at the line that names
     /// it (a paper-scale config read where its datasets are not).
     pub fn missing_inputs(&self) -> Vec<ConfigError> {
-        (self.data.inputs().into_iter())
+        self.data
+            .inputs()
+            .into_iter()
             .filter(|(_, path)| !path.exists())
             .map(|(field, path)| {
                 let message = format!("{} does not exist", path.display());
-                self.layers
-                    .locate(stpi_config::Invalid::new(field, message))
+                self.layers.locate(Invalid::new(field, message))
             })
             .collect()
     }

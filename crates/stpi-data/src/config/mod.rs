@@ -147,10 +147,16 @@ impl DataConfig {
 
     /// Every input path the section names (tokenizer, statistics, datasets), with its field.
     pub fn inputs(&self) -> Vec<(String, PathBuf)> {
-        let mut inputs: Vec<(String, PathBuf)> = (self.tokenizer.iter())
+        let mut inputs: Vec<(String, PathBuf)> = self
+            .tokenizer
+            .iter()
             .map(|p| ("data.tokenizer".into(), p.clone()))
             .collect();
-        inputs.extend((self.norm_stats.iter()).map(|p| ("data.norm_stats".into(), p.clone())));
+        inputs.extend(
+            self.norm_stats
+                .iter()
+                .map(|p| ("data.norm_stats".into(), p.clone())),
+        );
         for (i, source) in self.sources.iter().enumerate() {
             inputs.push((
                 format!("data.sources[{i}].path"),
@@ -185,7 +191,9 @@ impl DataConfig {
 
     /// Opens every source.
     pub fn open_sources(&self) -> crate::Result<Mixture> {
-        let sources = (self.sources.iter())
+        let sources = self
+            .sources
+            .iter()
             .map(|s| Ok((s.open()?, s.weight())))
             .collect::<crate::Result<_>>()?;
         Ok(Mixture { sources })

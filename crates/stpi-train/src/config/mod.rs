@@ -34,7 +34,8 @@ const PATH_FIELDS: [&[&str]; 1] = [&["init", "pretrained", "*", "path"]];
 
 impl LoadedConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let path_fields: Vec<&[&str]> = (stpi_data::config::PATH_FIELDS.into_iter())
+        let path_fields: Vec<&[&str]> = stpi_data::config::PATH_FIELDS
+            .into_iter()
             .chain(PATH_FIELDS)
             .collect();
         let layers = stpi_config::Layers::load(path, &path_fields)?;

@@ -135,7 +135,9 @@ impl LoadedConfig {
                 ),
             ));
         }
-        (c.phases.iter().enumerate())
+        c.phases
+            .iter()
+            .enumerate()
             .map(|(i, p)| self.phase(stage, i, p))
             .collect()
     }
@@ -203,7 +205,10 @@ impl LoadedConfig {
         self.validate_optim()?;
         self.validate_run()?;
         self.tokenizer()?;
-        (self.config.data.validate()).map_err(|e| self.layers.locate(e))
+        self.config
+            .data
+            .validate()
+            .map_err(|e| self.layers.locate(e))
     }
 
     fn validate_optim(&self) -> Result<(), ConfigError> {
