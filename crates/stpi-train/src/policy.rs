@@ -83,7 +83,7 @@ impl Policy {
         })?;
         if let Some(root) = &options.root {
             let data = &mut trained.config.data;
-            data.tokenizer = root.join(&data.tokenizer);
+            data.tokenizer = data.tokenizer.as_ref().map(|t| root.join(t));
             for source in &mut data.sources {
                 *source = source.resolved(root);
             }
@@ -94,7 +94,12 @@ impl Policy {
             check_action_stats(&norm_path, stats)?;
         }
         let config_path = trained.dir.join(checkpoint::CONFIG);
-        let tokenizer_path = &trained.config.data.tokenizer;
+        let Some(tokenizer_path) = &trained.config.data.tokenizer else {
+            return Err(refused(format!(
+                "{}: no data.tokenizer",
+                config_path.display()
+            )));
+        };
         let tokenizer = TextTokenizer::open(tokenizer_path).map_err(|e| {
             refused(format!(
                 "{e} (data.tokenizer in {}; {RELATIVE})",
@@ -159,26 +164,22 @@ impl Policy {
 
     /// The sample shape the model was trained on (W, stride, K, H, action width).
     pub fn sample_config(&self) -> SampleConfig {
-        let c = &self.trained.model_config;
-        SampleConfig {
-            window: c.shape.frames,
-            stride: self.trained.config.data.stride,
-            prompts: c.shape.prompts,
-            horizon: c.shape.horizon,
-            action_dim: c.action_dim,
-        }
+        let shape = self.trained.model_config.sample_shape();
+        self.trained.config.data.sample_config(&shape)
     }
 
     /// Image size and views as the loader produced them in training.
     pub fn loader_config(&self, batch_size: usize) -> LoaderConfig {
-        let c = &self.trained.model_config;
+        let shape = self.trained.model_config.sample_shape();
         LoaderConfig {
-            seed: self.trained.config.seed,
             batch_size,
             workers: 1,
             prefetch: 1,
-            views: c.shape.views,
-            image_size: c.vision.image_size as u32,
+            ..self
+                .trained
+                .config
+                .data
+                .loader_config(self.trained.config.seed, &shape)
         }
     }
 
