@@ -9,8 +9,8 @@
 //! - a panic;
 //! - one allocation far larger than the input (see [`allocation_limit`]): a length field
 //!   trusted before the data that should back it was seen. This is checked only where the test
-//!   binary installs [`LargestAllocation`] as its global allocator (stpi-train's tests run on
-//!   mimalloc, which its library installs).
+//!   binary installs [`LargestAllocation`] as its global allocator, as every crate's
+//!   `tests/fuzz_seeded.rs` does.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 
 out=${1:-runs/ablations}
 steps=${2:-10}
-cargo build -p stpi-train --bins
+cargo build -p stpi-cli --bins
 bin=target/debug
 mkdir -p "$out"
 table="$out/ablations.md"

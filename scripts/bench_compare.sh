@@ -20,7 +20,7 @@ while [ $# -gt 0 ]; do
     *) args+=("$1"); shift ;;
   esac
 done
-cargo build --release -q -p stpi-train --bin stpi-bench
+cargo build --release -q -p stpi-cli --bin stpi-bench
 ours=$(RAYON_NUM_THREADS=$threads target/release/stpi-bench "$mode" "${args[@]}")
 if [ "$mode" = step ]; then
   # `--preset NAME` of stpi-bench is `--stpi NAME` of the reference.

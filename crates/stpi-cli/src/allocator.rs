@@ -1,4 +1,4 @@
-//! The allocator of stpi-train's binaries and tests: mimalloc, keeping the memory it frees.
+//! The allocator of the stpi binaries: mimalloc, keeping the memory it frees.
 //!
 //! A training step allocates every op's result afresh, hundreds of megabytes per step at the
 //! mid-size config. glibc returns large blocks to the kernel on free, so each step maps them

@@ -19,12 +19,11 @@ use stpi_model::gemma::GemmaConfig;
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{Observations, SampleShape, StPi, StPiConfig, TextInputs};
 use stpi_model::time_encoder::TimeEncoderConfig;
-
-use crate::batch::{ModelBatch, Targets};
-use crate::config::OptimConfig;
-use crate::objective::{Draw, objective};
-use crate::optimizer::{AdamW, clip_factor, global_grad_norm};
-use crate::policy::decode_greedy;
+use stpi_train::batch::{ModelBatch, Targets};
+use stpi_train::config::OptimConfig;
+use stpi_train::objective::{Draw, objective};
+use stpi_train::optimizer::{AdamW, clip_factor, global_grad_norm};
+use stpi_train::policy::decode_greedy;
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
 #[derive(Clone, Debug, Serialize)]

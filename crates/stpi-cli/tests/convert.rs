@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use stpi_cli::convert::{Imported, import};
 use stpi_model::import::{Checkpoint, Layout, import_into};
 use stpi_model::paligemma::PaliGemmaConfig;
-use stpi_train::convert::{Imported, import};
 
 const TOLERANCE: f32 = 1e-4;
 

@@ -17,6 +17,8 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use stpi_data::loader::Cursor;
 
+use crate::config::StageNumber;
+
 pub const MODEL: &str = "model.safetensors";
 pub const OPTIMIZER: &str = "optimizer.safetensors";
 pub const TRAINER: &str = "trainer.json";
@@ -35,8 +37,8 @@ pub const PAUSE_ENV: &str = "STPI_TEST_PAUSE_CHECKPOINT_AFTER";
 #[serde(deny_unknown_fields)]
 pub struct TrainerState {
     pub format: u32,
-    /// `1`, `2` or `3`.
-    pub stage: String,
+    #[serde(with = "stage_text")]
+    pub stage: StageNumber,
     /// Index into the config's `[[phases]]` of the phase the next step belongs to.
     pub phase: usize,
     /// That phase's recipe (`2b`, …), for people reading the file.
@@ -56,12 +58,27 @@ pub struct TrainerState {
 
 pub const FORMAT: u32 = 1;
 
+/// The stage in `trainer.json` as the config spells it (`"1"`), the text every checkpoint holds.
+mod stage_text {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use crate::config::StageNumber;
+
+    pub fn serialize<S: Serializer>(stage: &StageNumber, out: S) -> Result<S::Ok, S::Error> {
+        out.collect_str(stage)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(input: D) -> Result<StageNumber, D::Error> {
+        StageNumber::parse(&String::deserialize(input)?).map_err(serde::de::Error::custom)
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
     #[error("{}: {message}", path.display())]
     Io { path: PathBuf, message: String },
     #[error(
-        "{}: checkpoint is damaged: {message}; resume from an older one with --resume <dir>",
+        "{}: checkpoint is damaged: {message}",
         path.display()
     )]
     Damaged { path: PathBuf, message: String },
@@ -457,7 +474,7 @@ mod tests {
     fn state(step: u64) -> TrainerState {
         TrainerState {
             format: FORMAT,
-            stage: "1".into(),
+            stage: StageNumber::One,
             phase: 0,
             recipe: "1".into(),
             step,

@@ -454,17 +454,15 @@ impl LoadedConfig {
     }
 
     /// The stage, checked against `--stage` when both are given.
-    pub fn stage(&self, cli: Option<&str>) -> Result<StageNumber, ConfigError> {
+    pub fn stage(&self, asked: Option<StageNumber>) -> Result<StageNumber, ConfigError> {
         let stage = StageNumber::parse(&self.config.stage).map_err(|e| self.error("stage", e))?;
-        if let Some(cli) = cli {
-            let asked = StageNumber::parse(cli)
-                .map_err(|e| self.error("stage", format!("--stage: {e}")))?;
-            if asked != stage {
-                return Err(self.error(
-                    "stage",
-                    format!("the config is for stage {stage}, but --stage asks for {asked}"),
-                ));
-            }
+        if let Some(asked) = asked
+            && asked != stage
+        {
+            return Err(self.error(
+                "stage",
+                format!("the config is for stage {stage}, but --stage asks for {asked}"),
+            ));
         }
         Ok(stage)
     }

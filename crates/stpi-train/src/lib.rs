@@ -1,4 +1,7 @@
-//! The ST-π trainer and its tools.
+//! The ST-π trainer and the use of what it trains. This crate owns a run from config to final
+//! checkpoint and a trained checkpoint put to work; it holds no argument parsing, device choice
+//! or allocator (those are the binaries', in `stpi-cli`), and its errors ([`error`]) name the
+//! file, field and value at fault, never a command-line flag.
 //!
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
@@ -9,20 +12,13 @@
 //!   per-group parameter table), [`trained`] (a checkpoint opened as a model), [`memory`] (what
 //!   a micro-batch needs at least), [`signals`] (Ctrl-C and SIGTERM: save, then stop);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
-//!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
-//!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
-//! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`];
-//! - [`allocator`]: mimalloc, which every binary and test of this crate allocates through.
+//!   decoding, action denormalisation), with [`policy::rollout`] (the rolling-horizon
+//!   execution of `stpi-infer`) and [`policy::metrics`] (the dataset metrics of `stpi-eval`).
 
-pub mod allocator;
 pub mod batch;
-pub mod bench;
 pub mod checkpoint;
 pub mod config;
-pub mod convert;
-pub mod device;
-pub mod eval;
-pub mod infer;
+pub mod error;
 pub mod memory;
 pub mod metrics;
 pub mod objective;

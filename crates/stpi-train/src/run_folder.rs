@@ -1,6 +1,6 @@
 //! The run folder as a whole (`checkpoints/`, `metrics.jsonl`, `loss.png`) and how a run claims
 //! it, without destroying what an earlier run left unless told to: a new run refuses a folder
-//! that holds a run however damaged its `latest` is, `--restart` clears it, and a run resumed
+//! that holds a run however damaged its `latest` is, a restart clears it, and a run resumed
 //! from a checkpoint older than the folder's newest moves the later ones aside.
 
 use std::fs;
@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use crate::checkpoint::{self, CheckpointError, checkpoints_dir, step_name};
-use crate::train::{TrainError, refused};
+use crate::error::TrainError;
 
 pub const METRICS: &str = "metrics.jsonl";
 pub const PLOT: &str = "loss.png";
@@ -26,11 +26,10 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError {
 pub fn claim_fresh(run_dir: &Path, restart: bool) -> Result<(), TrainError> {
     if let Some(held) = existing_run(run_dir)? {
         if !restart {
-            return Err(refused(format!(
-                "{} already holds a run ({held}); continue it with --resume, start over with \
-                 --restart (deletes its checkpoints and metrics), or choose another --run-dir",
-                run_dir.display()
-            )));
+            return Err(TrainError::RunFolderTaken {
+                run_dir: run_dir.to_path_buf(),
+                held,
+            });
         }
         let checkpoints = checkpoints_dir(run_dir);
         if checkpoints.exists() {

@@ -21,9 +21,10 @@ use stpi_model::stpi::{StPi, StPiConfig};
 use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, StageNumber, TrainConfig, model_config};
+use crate::error::TrainError;
 use crate::optimizer::AdamW;
 use crate::run_folder;
-use crate::train::{ResumeFrom, TrainError, TrainOptions, refused};
+use crate::train::{ResumeFrom, TrainOptions};
 use crate::trained::{Trained, load_native};
 
 /// A run ready for its next step.
@@ -121,7 +122,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     let loaded = LoadedConfig::load(&options.config)?;
     loaded.validate()?;
     loaded.check_inputs()?;
-    let stage = loaded.stage(options.stage.as_deref())?;
+    let stage = loaded.stage(options.stage)?;
     let phases = loaded.phases(stage)?;
     let model_config = loaded.model()?;
     let config = &loaded.config;
@@ -129,14 +130,10 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     let config_toml = loaded.resolved_toml();
 
     if options.resume.is_some() && options.init_from.is_some() {
-        return Err(refused(
-            "--resume continues this run and --init-from starts it from another; give one",
-        ));
+        return Err(TrainError::ResumeAndInitFrom);
     }
     if options.restart && options.resume.is_some() {
-        return Err(refused(
-            "--restart starts the run over and --resume continues it; give one",
-        ));
+        return Err(TrainError::RestartAndResume);
     }
     let resumed = match &options.resume {
         None => {
@@ -149,7 +146,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
                 ResumeFrom::Dir(dir) => dir.clone(),
             };
             let state = checkpoint::read_state(&dir)?;
-            check_resumable(&dir, &state, config, &model_config, &config_toml)?;
+            check_resumable(&dir, &state, stage, config, &model_config, &config_toml)?;
             Some((dir, state))
         }
     };
@@ -214,9 +211,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     let mut optim = AdamW::new(&config.optim);
     let (mut step, mut cursor, mut skipped) = (0, Cursor::default(), 0);
     if let Some((dir, state)) = &resumed {
-        optim
-            .load(&dir.join(checkpoint::OPTIMIZER))
-            .map_err(|e| refused(e.to_string()))?;
+        optim.load(&dir.join(checkpoint::OPTIMIZER))?;
         (step, cursor, skipped) = (state.step, state.cursor, state.skipped_nonfinite);
     }
     std::fs::create_dir_all(&run_dir).map_err(|e| TrainError::Io {
@@ -261,26 +256,22 @@ fn materialize(model: &StPi) {
 fn check_resumable(
     dir: &Path,
     state: &TrainerState,
+    stage: StageNumber,
     config: &TrainConfig,
     model: &StPiConfig,
     config_toml: &str,
 ) -> Result<(), TrainError> {
-    if state.stage != config.stage {
-        return Err(refused(format!(
-            "{} is a stage {} checkpoint and this config is for stage {}: --resume continues \
-             the same run; start a new stage from it with --init-from",
-            dir.display(),
-            state.stage,
-            config.stage
-        )));
+    if state.stage != stage {
+        return Err(TrainError::ResumeStage {
+            checkpoint: dir.to_path_buf(),
+            saved: state.stage,
+            config: stage,
+        });
     }
     let saved_text = checkpoint::read_text(dir, checkpoint::CONFIG)?;
-    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| {
-        refused(format!(
-            "{}: {}",
-            dir.join(checkpoint::CONFIG).display(),
-            e.message()
-        ))
+    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| TrainError::Io {
+        path: dir.join(checkpoint::CONFIG),
+        message: e.message().to_string(),
     })?;
     let shape = |m: &StPiConfig, lora: &Option<LoraConfig>| {
         let mut t = toml::Table::try_from(m).expect("configs serialise");
@@ -297,12 +288,10 @@ fn check_resumable(
         &shape(model, &config.lora),
     );
     if !differences.is_empty() {
-        return Err(refused(format!(
-            "refusing to resume {}: the config changes the model's shape ({}); resume with the \
-             config the run started with, or start a new run with --init-from",
-            dir.display(),
-            differences.join(", ")
-        )));
+        return Err(TrainError::ResumeShape {
+            checkpoint: dir.to_path_buf(),
+            differences,
+        });
     }
     if checkpoint::sha256_hex(config_toml.as_bytes()) != state.config_sha256 {
         let now: toml::Value = toml::from_str(config_toml).expect("written by us");
@@ -352,11 +341,10 @@ fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, T
     let trained = Trained::load(dir, device)?;
     if &trained.model_config != config {
         let to_value = |m: &StPiConfig| toml::Value::try_from(m).expect("configs serialise");
-        return Err(refused(format!(
-            "--init-from {}: its model differs from this config's ({})",
-            trained.dir.display(),
-            diff(&to_value(&trained.model_config), &to_value(config)).join(", ")
-        )));
+        return Err(TrainError::InitShape {
+            checkpoint: trained.dir,
+            differences: diff(&to_value(&trained.model_config), &to_value(config)),
+        });
     }
     println!("initialised from {}", trained.dir.display());
     Ok(trained.model)

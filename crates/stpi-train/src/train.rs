@@ -17,7 +17,8 @@ use stpi_model::import::save_safetensors;
 use stpi_model::stpi::StPi;
 
 use crate::checkpoint::{self, CheckpointError, Contents, Retention, TrainerState};
-use crate::config::{ConfigError, Phase};
+use crate::config::{Phase, StageNumber};
+use crate::error::{LastGood, TrainError};
 use crate::metrics::{LossSums, MetricsLog};
 use crate::objective::Draw;
 use crate::optimizer::{clip_factor, global_grad_norm};
@@ -36,7 +37,8 @@ pub enum ResumeFrom {
 
 pub struct TrainOptions {
     pub config: PathBuf,
-    pub stage: Option<String>,
+    /// The stage asked for, checked against the config's.
+    pub stage: Option<StageNumber>,
     pub run_dir: Option<PathBuf>,
     pub resume: Option<ResumeFrom>,
     pub init_from: Option<PathBuf>,
@@ -58,26 +60,6 @@ pub enum Outcome {
     Stopped(PathBuf),
     /// Ctrl-C or SIGTERM: saved, not finished.
     Interrupted { dir: PathBuf, signal: StopSignal },
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error(transparent)]
-    Data(#[from] stpi_data::DataError),
-    #[error(transparent)]
-    Model(#[from] stpi_model::ModelError),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error("{0}")]
-    Refused(String),
-    #[error("{}: {message}", path.display())]
-    Io { path: PathBuf, message: String },
-}
-
-pub(crate) fn refused(message: impl Into<String>) -> TrainError {
-    TrainError::Refused(message.into())
 }
 
 /// Runs (or continues) one stage. `stop` is raised by Ctrl-C or SIGTERM
@@ -285,39 +267,35 @@ fn check_finite(
 ) -> Result<(), TrainError> {
     let step = run.step + 1;
     if let Some(path) = &report.diverged {
-        return Err(refused(format!(
-            "step {step}: the update left `{path}` non-finite; stopping without saving it ({}). \
-             Lower the learning rate (optim.lr, optim.group_lr) or the loss weights",
-            last_good(&run.run_dir)
-        )));
+        return Err(TrainError::Diverged {
+            step,
+            parameter: path.clone(),
+            last_good: last_good(&run.run_dir),
+        });
     }
     let Some(what) = &report.nonfinite else {
         skips.applied();
         return Ok(());
     };
     if !skip_nonfinite {
-        return Err(refused(format!(
-            "step {step}: non-finite {what}; stopping ({}). Lower the learning rate, check the \
-             data with `stpi-data check`, or pass --skip-nonfinite to skip such batches",
-            last_good(&run.run_dir)
-        )));
+        return Err(TrainError::NonFinite {
+            step,
+            what: what.clone(),
+            last_good: last_good(&run.run_dir),
+        });
     }
-    skips.skip().map_err(|limit| {
-        refused(format!(
-            "step {step}: non-finite {what}; {limit}, so the run has diverged rather than met a \
-             bad batch; stopping ({}). Lower the learning rate or check the data with \
-             `stpi-data check`",
-            last_good(&run.run_dir)
-        ))
+    skips.skip().map_err(|limit| TrainError::SkipLimit {
+        step,
+        what: what.clone(),
+        limit,
+        last_good: last_good(&run.run_dir),
     })
 }
 
 /// The checkpoint a failed run can go back to, for its message. Every checkpoint is good: a
 /// run saves only after a step whose update stayed finite, or one that changed nothing.
-fn last_good(run_dir: &Path) -> String {
-    checkpoint::latest(run_dir)
-        .map(|d| format!("the last good checkpoint is {}", d.display()))
-        .unwrap_or_else(|_| "no checkpoint was saved yet".into())
+fn last_good(run_dir: &Path) -> LastGood {
+    LastGood(checkpoint::latest(run_dir).ok())
 }
 
 impl Trainer {
@@ -372,7 +350,10 @@ impl Trainer {
             let results = self
                 .replicas
                 .run(&model, &batches, &weights, &draws, scale)
-                .map_err(|e| refused(format!("step {}: {e}", step + 1)))?;
+                .map_err(|source| TrainError::Step {
+                    step: step + 1,
+                    source,
+                })?;
             for result in results {
                 sums.add(&result.log);
                 match result.grads {
@@ -422,7 +403,7 @@ fn save(run: &Setup, model: &StPi) -> Result<PathBuf, CheckpointError> {
     let phase = phase_at(&run.phases, run.step.min(total.saturating_sub(1)));
     let trainer = TrainerState {
         format: checkpoint::FORMAT,
-        stage: run.stage.to_string(),
+        stage: run.stage,
         phase,
         recipe: run.phases[phase].recipe.code().into(),
         step: run.step,

@@ -12,7 +12,7 @@ use stpi_model::stpi::{StPi, StPiConfig};
 
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{TrainConfig, model_config};
-use crate::train::TrainError;
+use crate::error::TrainError;
 
 pub struct Trained {
     /// The checkpoint folder.

@@ -1,17 +1,14 @@
-//! The short seeded run of the config fuzz target (fuzz/seeded.rs). stpi-train installs
-//! mimalloc as the global allocator, so allocation sizes are not checked here (the config is
-//! text; its lengths are the text's own).
+//! The short seeded run of the config fuzz target (fuzz/seeded.rs).
 
 #[path = "../../../fuzz/src/scratch.rs"]
 mod scratch;
 #[path = "../../../fuzz/seeded.rs"]
-#[allow(
-    dead_code,
-    reason = "LargestAllocation: this binary's allocator is stpi-train's mimalloc"
-)]
 mod seeded;
 #[path = "../../../fuzz/src/train.rs"]
 mod train;
+
+#[global_allocator]
+static ALLOCATOR: seeded::LargestAllocation = seeded::LargestAllocation;
 
 #[test]
 fn config() {

@@ -5,12 +5,12 @@ use std::path::PathBuf;
 
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
-use stpi_kernels::on_compute_pool;
-use stpi_model::stpi::StPiConfig;
-use stpi_train::bench::{
+use stpi_cli::bench::{
     GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, step_preset, training_step,
 };
-use stpi_train::device::DeviceChoice;
+use stpi_cli::device::DeviceChoice;
+use stpi_kernels::on_compute_pool;
+use stpi_model::stpi::StPiConfig;
 use stpi_train::trained::Trained;
 
 /// Time ST-π's building blocks on a chosen device and print the figures as JSON.
@@ -108,7 +108,7 @@ enum Command {
 }
 
 fn main() {
-    stpi_train::allocator::keep_freed_memory();
+    stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     stpi_kernels::set_enabled(!cli.composed_ops);
     let device = match cli.device.device() {

@@ -6,9 +6,10 @@ use std::process::ExitCode;
 
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
+use stpi_cli::convert::import;
+use stpi_cli::device::DeviceChoice;
+use stpi_cli::exit::fail;
 use stpi_model::import::{Checkpoint, Layout, layout::Route, save_safetensors};
-use stpi_train::convert::import;
-use stpi_train::device::DeviceChoice;
 use stpi_train::trained::Trained;
 
 /// Import published safetensors checkpoints into ST-π's modules.
@@ -79,13 +80,10 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    stpi_train::allocator::keep_freed_memory();
+    stpi_cli::allocator::keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::FAILURE
-        }
+        Err(message) => fail(&message),
     }
 }
 

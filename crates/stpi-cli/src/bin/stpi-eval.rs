@@ -4,13 +4,15 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use stpi_cli::args::{parse_generators, parse_prompt_mask};
+use stpi_cli::device::DeviceChoice;
+use stpi_cli::exit::{Tool, fail, message};
 use stpi_model::dual_generator::Generators;
 use stpi_model::prompts::PromptMask;
 use stpi_train::checkpoint;
 use stpi_train::config::LoadedConfig;
-use stpi_train::device::DeviceChoice;
-use stpi_train::eval::{EvalOptions, MARKDOWN_HEADER, evaluate, markdown_row, table};
-use stpi_train::policy::{OpenOptions, Policy, open_sources, parse_generators, parse_prompt_mask};
+use stpi_train::policy::metrics::{EvalOptions, MARKDOWN_HEADER, evaluate, markdown_row, table};
+use stpi_train::policy::{OpenOptions, Policy, open_sources};
 
 /// Measure a trained ST-π on a dataset: every sample of its sources once, in a fixed order.
 ///
@@ -92,14 +94,11 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    stpi_train::allocator::keep_freed_memory();
+    stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     match stpi_kernels::on_compute_pool(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::FAILURE
-        }
+        Err(message) => fail(&message),
     }
 }
 
@@ -110,18 +109,19 @@ fn run(cli: Cli) -> Result<(), String> {
         generators: cli.generators,
         root: cli.root.clone(),
     };
-    let policy = Policy::open(&cli.checkpoint, &device, &options).map_err(|e| e.to_string())?;
+    let to_message = |e| message(&e, Tool::Policy);
+    let policy = Policy::open(&cli.checkpoint, &device, &options).map_err(to_message)?;
     let (sources, batch_size) = match &cli.config {
         Some(path) => {
             let loaded = LoadedConfig::load(path).map_err(|e| e.to_string())?;
             loaded.check_inputs().map_err(|e| e.to_string())?;
             let data = &loaded.config.data;
-            let sources = open_sources(&data.sources, path).map_err(|e| e.to_string())?;
+            let sources = open_sources(&data.sources, path).map_err(to_message)?;
             (sources, data.batch_size)
         }
         None => {
             let path = policy.trained.dir.join(checkpoint::CONFIG);
-            let sources = open_sources(policy.sources(), &path).map_err(|e| e.to_string())?;
+            let sources = open_sources(policy.sources(), &path).map_err(to_message)?;
             (sources, policy.trained.config.data.batch_size)
         }
     };
@@ -132,7 +132,7 @@ fn run(cli: Cli) -> Result<(), String> {
         seed: cli.seed.unwrap_or(policy.trained.config.seed),
         greedy: !cli.no_greedy,
     };
-    let report = evaluate(&policy, &sources, &options, &device).map_err(|e| e.to_string())?;
+    let report = evaluate(&policy, &sources, &options, &device).map_err(to_message)?;
     print!("{}", table(&report));
     if let Some(path) = &cli.json {
         let json = serde_json::to_string_pretty(&report).expect("plain data serialises");

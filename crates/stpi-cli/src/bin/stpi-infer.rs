@@ -4,11 +4,13 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use stpi_cli::args::{parse_generators, parse_prompt_mask};
+use stpi_cli::device::DeviceChoice;
+use stpi_cli::exit::{Tool, fail, message};
 use stpi_model::dual_generator::Generators;
 use stpi_model::prompts::PromptMask;
-use stpi_train::device::DeviceChoice;
-use stpi_train::infer::{RolloutOptions, plot_rollout, rollout, summary};
-use stpi_train::policy::{OpenOptions, Policy, parse_generators, parse_prompt_mask};
+use stpi_train::policy::rollout::{RolloutOptions, plot_rollout, rollout, summary};
+use stpi_train::policy::{OpenOptions, Policy};
 
 /// Run a trained ST-π over one episode the way the paper executes it, and write what it
 /// planned and did.
@@ -88,14 +90,11 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    stpi_train::allocator::keep_freed_memory();
+    stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     match stpi_kernels::on_compute_pool(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(message) => {
-            eprintln!("error: {message}");
-            ExitCode::FAILURE
-        }
+        Err(message) => fail(&message),
     }
 }
 
@@ -106,7 +105,8 @@ fn run(cli: Cli) -> Result<(), String> {
         generators: cli.generators,
         root: cli.root.clone(),
     };
-    let policy = Policy::open(&cli.checkpoint, &device, &options).map_err(|e| e.to_string())?;
+    let policy =
+        Policy::open(&cli.checkpoint, &device, &options).map_err(|e| message(&e, Tool::Policy))?;
     let options = RolloutOptions {
         source: cli.source,
         episode: cli.episode,
@@ -115,7 +115,7 @@ fn run(cli: Cli) -> Result<(), String> {
         start_frame: cli.start_frame,
         max_replans: cli.max_plans,
     };
-    let report = rollout(&policy, &options, &device).map_err(|e| e.to_string())?;
+    let report = rollout(&policy, &options, &device).map_err(|e| message(&e, Tool::Policy))?;
     print!("{}", summary(&report));
     if let Some(path) = &cli.output {
         let json = serde_json::to_string_pretty(&report).expect("plain data serialises");

@@ -5,8 +5,9 @@ use std::process::ExitCode;
 
 use burn::tensor::Device;
 use clap::Parser;
-use stpi_train::config::LoadedConfig;
-use stpi_train::device::DeviceList;
+use stpi_cli::device::DeviceList;
+use stpi_cli::exit::{Tool, fail, message};
+use stpi_train::config::{LoadedConfig, StageNumber};
 use stpi_train::memory;
 use stpi_train::setup::open_mixture;
 use stpi_train::signals;
@@ -41,8 +42,8 @@ struct Cli {
     #[arg(long)]
     config: PathBuf,
     /// 1, 2 or 3; must agree with the config's `stage`.
-    #[arg(long)]
-    stage: Option<String>,
+    #[arg(long, value_parser = StageNumber::parse)]
+    stage: Option<StageNumber>,
     /// The run folder (default: the config's `run_dir`, else runs/<config file stem>).
     #[arg(long)]
     run_dir: Option<PathBuf>,
@@ -75,7 +76,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    stpi_train::allocator::keep_freed_memory();
+    stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     if cli.dry_run {
         return match dry_run(&cli) {
@@ -120,21 +121,14 @@ fn main() -> ExitCode {
             );
             ExitCode::from(signal.exit_code())
         }
-        Err(e) => fail(&e.to_string()),
+        Err(e) => fail(&message(&e, Tool::Train)),
     }
-}
-
-fn fail(message: &str) -> ExitCode {
-    eprintln!("error: {message}");
-    ExitCode::FAILURE
 }
 
 fn dry_run(cli: &Cli) -> Result<(), String> {
     let loaded = LoadedConfig::load(&cli.config).map_err(|e| e.to_string())?;
     loaded.validate().map_err(|e| e.to_string())?;
-    let stage = loaded
-        .stage(cli.stage.as_deref())
-        .map_err(|e| e.to_string())?;
+    let stage = loaded.stage(cli.stage).map_err(|e| e.to_string())?;
     let phases = loaded.phases(stage).map_err(|e| e.to_string())?;
     let model_config = loaded.model().map_err(|e| e.to_string())?;
     // The datasets may live only where the run will: a missing one is a warning here, and
@@ -142,7 +136,7 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
     match loaded.check_inputs() {
         Err(e) => println!("warning: {e} (a run would stop here)"),
         Ok(()) => {
-            open_mixture(&loaded).map_err(|e| e.to_string())?;
+            open_mixture(&loaded).map_err(|e| message(&e, Tool::Train))?;
         }
     }
     println!("# {} — stage {stage}, resolved", cli.config.display());

@@ -3,6 +3,12 @@
 //! that inference adds to training's forward pass — greedy caption decoding (SPEC §3.5:
 //! captions are teacher-forced in training, "decoded greedily at inference") and the inverse of
 //! the action normalisation (SPEC §3.9).
+//!
+//! Its two uses: [`rollout`], the paper's rolling-horizon execution over one episode
+//! (`stpi-infer`), and [`metrics`], the figures over a dataset (`stpi-eval`).
+
+pub mod metrics;
+pub mod rollout;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -20,9 +26,9 @@ use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, Plan, StPi, TextInputs};
 
 use crate::batch::BatchBuilder;
-use crate::checkpoint::{self, CheckpointError};
+use crate::checkpoint;
 use crate::config::Normalization;
-use crate::train::TrainError;
+use crate::error::TrainError;
 use crate::trained::Trained;
 
 /// How to open a checkpoint. `prompt_mask` and `generators` change how a trained model runs
@@ -38,26 +44,10 @@ pub struct OpenOptions {
     pub root: Option<PathBuf>,
 }
 
-/// `--prompt-mask` as the config spells it.
-pub fn parse_prompt_mask(s: &str) -> Result<PromptMask, String> {
-    serde_json::from_value(serde_json::Value::String(s.into()))
-        .map_err(|_| format!("`{s}`: expected none, bidirectional or causal"))
-}
-
-/// `--generators` as the config spells it.
-pub fn parse_generators(s: &str) -> Result<Generators, String> {
-    serde_json::from_value(serde_json::Value::String(s.into()))
-        .map_err(|_| format!("`{s}`: expected spatial, temporal or both"))
-}
-
 pub struct Policy {
     pub trained: Trained,
     /// Loader batches → model tensors, with the checkpoint's tokenizer and action statistics.
     pub builder: BatchBuilder,
-}
-
-fn refused(message: String) -> TrainError {
-    TrainError::Refused(message)
 }
 
 impl Policy {
@@ -66,21 +56,11 @@ impl Policy {
     /// and the tokenizer its config names opened and checked against the vocabulary.
     pub fn open(path: &Path, device: &Device, options: &OpenOptions) -> Result<Self, TrainError> {
         if !path.exists() {
-            return Err(refused(format!(
-                "--checkpoint {}: no such folder (give a run folder or one of its \
-                 checkpoints/step-NNNNNNNN folders)",
-                path.display()
-            )));
+            return Err(TrainError::NoCheckpoint {
+                path: path.to_path_buf(),
+            });
         }
-        let mut trained = Trained::load(path, device).map_err(|e| match e {
-            // The checkpoint module's advice is for --resume; here another folder is the way.
-            TrainError::Checkpoint(CheckpointError::Damaged { path, message }) => refused(format!(
-                "{}: checkpoint is damaged: {message}; pass an older checkpoint folder \
-                 (<run>/checkpoints/step-NNNNNNNN) to --checkpoint",
-                path.display()
-            )),
-            other => other,
-        })?;
+        let mut trained = Trained::load(path, device)?;
         if let Some(root) = &options.root {
             let data = &mut trained.config.data;
             data.tokenizer = root.join(&data.tokenizer);
@@ -95,20 +75,20 @@ impl Policy {
         }
         let config_path = trained.dir.join(checkpoint::CONFIG);
         let tokenizer_path = &trained.config.data.tokenizer;
-        let tokenizer = TextTokenizer::open(tokenizer_path).map_err(|e| {
-            refused(format!(
-                "{e} (data.tokenizer in {}; {RELATIVE})",
-                config_path.display()
-            ))
-        })?;
+        let tokenizer =
+            TextTokenizer::open(tokenizer_path).map_err(|source| TrainError::CheckpointInput {
+                config: config_path.clone(),
+                field: "data.tokenizer".into(),
+                source,
+            })?;
         let vocab = trained.model_config.llm.vocab_size.unwrap_or(0);
         if tokenizer.vocab_size() > vocab {
-            return Err(refused(format!(
-                "{}: {} has {} tokens but the checkpoint's model has a vocabulary of {vocab}",
-                config_path.display(),
-                tokenizer_path.display(),
-                tokenizer.vocab_size()
-            )));
+            return Err(TrainError::Vocabulary {
+                config: config_path,
+                tokenizer: tokenizer_path.clone(),
+                tokens: tokenizer.vocab_size(),
+                vocab,
+            });
         }
         if let Some(mode) = options.prompt_mask {
             trained.model.config.prompt_mask = mode;
@@ -139,13 +119,12 @@ impl Policy {
     /// The action statistics, or a refusal naming `norm_stats.json` for a checkpoint trained
     /// without actions (stages 1 and 2 on data without robots).
     pub fn action_stats(&self) -> Result<&DimStats, TrainError> {
-        self.builder.action_stats.as_ref().ok_or_else(|| {
-            refused(format!(
-                "{}: no \"actions\" statistics, so predicted actions cannot be denormalised \
-                 (was this checkpoint trained on data without actions?)",
-                self.norm_stats_path().display()
-            ))
-        })
+        self.builder
+            .action_stats
+            .as_ref()
+            .ok_or_else(|| TrainError::NoActionStats {
+                norm_stats: self.norm_stats_path(),
+            })
     }
 
     /// A normalised action row (model units) back to action units, in place; the padding dims
@@ -191,25 +170,18 @@ impl Policy {
     pub fn episode_source(&self, index: usize) -> Result<EpisodeSource, TrainError> {
         let config = self.trained.dir.join(checkpoint::CONFIG);
         let sources = self.sources();
-        let source = sources.get(index).ok_or_else(|| {
-            refused(format!(
-                "--source {index}: {} has {} data source(s) (0..={}): {}",
-                config.display(),
-                sources.len(),
-                sources.len().saturating_sub(1),
-                list_sources(sources)
-            ))
+        let paths = || sources.iter().map(|s| s.path().to_path_buf()).collect();
+        let source = sources.get(index).ok_or_else(|| TrainError::SourceIndex {
+            index,
+            config: config.clone(),
+            sources: paths(),
         })?;
         let opened = source
             .open_episodes()
-            .map_err(|e| source_error(&config, index, &e))?;
-        opened.ok_or_else(|| {
-            refused(format!(
-                "--source {index}: {} is a ScanNet source, which has no robot episodes; pick \
-                 one of: {}",
-                source.path().display(),
-                list_sources(sources)
-            ))
+            .map_err(|e| source_error(&config, index, e))?;
+        opened.ok_or_else(|| TrainError::NoEpisodes {
+            index,
+            sources: paths(),
         })
     }
 }
@@ -222,27 +194,16 @@ pub fn open_sources(
     sources
         .iter()
         .enumerate()
-        .map(|(i, s)| s.open().map_err(|e| source_error(config, i, &e)))
+        .map(|(i, s)| s.open().map_err(|e| source_error(config, i, e)))
         .collect()
 }
 
-const RELATIVE: &str = "relative paths in a checkpoint's config are relative to the folder \
-                        training ran in: run from there, or pass that folder as --root";
-
-fn source_error(config: &Path, index: usize, e: &stpi_data::DataError) -> TrainError {
-    refused(format!(
-        "{e} (data.sources[{index}] in {}; {RELATIVE})",
-        config.display()
-    ))
-}
-
-fn list_sources(sources: &[SourceConfig]) -> String {
-    sources
-        .iter()
-        .enumerate()
-        .map(|(i, s)| format!("{i} = {}", s.path().display()))
-        .collect::<Vec<_>>()
-        .join(", ")
+fn source_error(config: &Path, index: usize, source: stpi_data::DataError) -> TrainError {
+    TrainError::CheckpointInput {
+        config: config.to_path_buf(),
+        field: format!("data.sources[{index}]"),
+        source,
+    }
 }
 
 /// Statistics that can be inverted: one finite value per real action dim, std ≥ 0,
@@ -358,71 +319,4 @@ pub fn decode_greedy(
 /// A float tensor's values, row-major.
 pub fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().iter::<f32>().collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use burn::tensor::TensorData;
-    use stpi_model::stpi::StPiConfig;
-
-    use super::*;
-    use crate::bench::synthetic_inputs;
-
-    const EOS: u32 = 1;
-    const PAD: u32 = 0;
-
-    /// Teacher-forcing the greedy captions reproduces them (the argmax at every decoded slot
-    /// is the decoded token), and the decoding plan's heads and actions equal those of a plan
-    /// with the captions filled in: captions change nothing the heads or the expert read.
-    #[test]
-    fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
-        let device = Device::default();
-        let config = StPiConfig::tiny();
-        device.seed(3);
-        let model = config.init(&device);
-        let (obs, text) = synthetic_inputs(&config, 2, &device);
-        let decoded = decode_greedy(&model, &obs, &text, EOS, PAD);
-        let [b, k, c] = text.caption_ids.dims();
-        assert_eq!(decoded.ids.len(), b * k * c);
-
-        let forced = TextInputs {
-            caption_ids: Tensor::from_data(
-                TensorData::new(
-                    decoded
-                        .ids
-                        .iter()
-                        .map(|&t| i64::from(t))
-                        .collect::<Vec<_>>(),
-                    [b, k, c],
-                ),
-                &device,
-            ),
-            caption_valid: decoded.valid.clone(),
-            ..text.clone()
-        };
-        let plan = model.plan(&obs, forced);
-        let readout = model.readout(&plan);
-        let argmax: Vec<i64> = readout
-            .caption_logits
-            .argmax(3)
-            .into_data()
-            .iter::<i64>()
-            .collect();
-        for (i, &valid) in decoded.valid.iter().enumerate() {
-            if valid {
-                assert_eq!(argmax[i], i64::from(decoded.ids[i]), "slot {i}");
-            }
-        }
-        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
-        assert!(close(&decoded.spatial, &to_vec(readout.spatial)));
-        assert!(close(&decoded.temporal, &to_vec(readout.temporal)));
-        let a = to_vec(stpi_model::flow::sample_actions(
-            &model,
-            &decoded.plan,
-            3,
-            7,
-        ));
-        let b = to_vec(stpi_model::flow::sample_actions(&model, &plan, 3, 7));
-        assert!(close(&a, &b));
-    }
 }

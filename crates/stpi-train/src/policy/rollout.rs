@@ -17,13 +17,14 @@ use stpi_data::actions::{ACTION_REAL_DIM, ActionChunk, action_at};
 use stpi_data::episode::Episode;
 use stpi_data::error::EpisodeKey;
 use stpi_data::loader::{Batch, Cursor, LoadedSample, load_window};
+use stpi_data::normalize::DimStats;
 use stpi_data::plot::{Path3, plot_paths};
 use stpi_data::sample::{PromptTarget, Sample, SampleConfig, assemble, current_subtask};
 use stpi_data::sidecar::Subtask;
 use stpi_model::flow::sample_actions;
 
-use crate::policy::{Policy, decode_greedy, to_vec};
-use crate::train::TrainError;
+use super::{Decoded, Policy, decode_greedy, to_vec};
+use crate::error::TrainError;
 
 #[derive(Clone, Debug)]
 pub struct RolloutOptions {
@@ -146,169 +147,71 @@ pub fn rollout(
     options: &RolloutOptions,
     device: &Device,
 ) -> Result<RolloutReport, TrainError> {
-    let refused = TrainError::Refused;
     if options.steps == 0 {
-        return Err(refused("--steps must be at least 1".into()));
+        return Err(TrainError::Zero { option: "steps" });
     }
     let stats = policy.action_stats()?;
     let source = policy.episode_source(options.source)?;
     let count = source.episode_count();
     let source_path = policy.sources()[options.source].path().to_path_buf();
     if options.episode >= count {
-        return Err(refused(format!(
-            "--episode {}: source {} ({}) has {count} episode(s) (0..={})",
-            options.episode,
-            options.source,
-            source_path.display(),
-            count.saturating_sub(1)
-        )));
+        return Err(TrainError::EpisodeIndex {
+            episode: options.episode,
+            source_index: options.source,
+            source_path,
+            count,
+        });
     }
     let episode = source.episode(options.episode)?;
     let subtasks = source.subtasks(options.episode);
     if !episode.has_actions() {
-        return Err(refused(format!(
-            "episode {} of {} has no end-effector poses: inference needs a robot episode",
-            options.episode,
-            source_path.display()
-        )));
+        return Err(TrainError::NotRobotEpisode {
+            episode: options.episode,
+            source_path,
+        });
     }
     let frames = episode.len();
     let start = options
         .start_frame
         .unwrap_or_else(|| subtasks.first().map_or(0, |s| s.start_frame));
     if start + 1 >= frames {
-        return Err(refused(format!(
-            "--start-frame {start}: episode {} has {frames} frames; the start needs a next \
-             frame (0..={})",
-            options.episode,
-            frames.saturating_sub(2)
-        )));
+        return Err(TrainError::StartFrame {
+            start,
+            episode: options.episode,
+            frames,
+        });
     }
 
-    let model = policy.model();
-    let sample_config = policy.sample_config();
-    let loader = policy.loader_config(1);
-    let tokenizer = &policy.builder.tokenizer;
-    let (k, c) = (
-        sample_config.prompts,
-        policy.trained.model_config.shape.caption_tokens,
-    );
-    let (horizon, width) = (sample_config.horizon, sample_config.action_dim);
-    let position = |t: usize| episode.ee_poses[t].position;
-
-    let mut t = start;
-    let mut predicted = position(t);
-    let mut path = Trajectory {
-        frames: vec![t],
-        time_s: vec![episode.timestamps[t]],
-        predicted: vec![predicted],
-        recorded: vec![position(t)],
-        mean_error_m: 0.0,
-        final_error_m: 0.0,
+    let planner = Planner {
+        policy,
+        stats,
+        episode: &episode,
+        subtasks,
+        options,
+        device,
     };
+    let mut execution = Execution::start(&episode, start);
     let mut plans = Vec::new();
-    while t + 1 < frames && options.max_replans.is_none_or(|m| plans.len() < m) {
-        let (images, view_mask) = load_window(&episode, &sample_config.window_frames(t), &loader)?;
-        let sample = observed_sample(&episode, subtasks, t, &sample_config)?;
-        let targets = target_reports(&sample.prompts);
-        let batch = Batch {
-            samples: vec![LoadedSample {
-                sample,
-                source: options.source,
-                images,
-                view_mask,
-            }],
-            cursor: Cursor::default(),
-        };
-        let batch = policy.builder.build(&batch, device)?;
-        let decoded = decode_greedy(
-            model,
-            &batch.observations,
-            &batch.text,
-            tokenizer.eos,
-            tokenizer.pad,
-        );
-        let prompts = (0..k)
-            .map(|p| {
-                let slot = p * c..(p + 1) * c;
-                let tokens: Vec<u32> = decoded.ids[slot.clone()]
-                    .iter()
-                    .zip(&decoded.valid[slot])
-                    .filter(|(_, v)| **v)
-                    .map(|(&id, _)| id)
-                    .collect();
-                let s = &decoded.spatial[p * 6..p * 6 + 6];
-                Ok(PromptReport {
-                    k: p,
-                    caption: tokenizer.decode(&tokens)?,
-                    tokens,
-                    ended: decoded.ended[p],
-                    center: [s[0], s[1], s[2]],
-                    size: [s[3], s[4], s[5]],
-                    duration_s: decoded.temporal[p],
-                })
-            })
-            .collect::<stpi_data::Result<Vec<_>>>()?;
-
-        let seed = options.seed.wrapping_add(plans.len() as u64);
-        let normalised = to_vec(sample_actions(model, &decoded.plan, options.steps, seed));
-        let chunk: Vec<Vec<f32>> = normalised
-            .chunks_exact(width)
-            .map(|row| {
-                let mut row = row.to_vec();
-                policy.denormalize(stats, &mut row);
-                row
-            })
-            .collect();
-
-        let duration = f64::from(prompts[0].duration_s);
-        let (mut executed, mut elapsed) = (0, 0.0);
-        // The recording's end wins over the other reasons, so the last plan says why the
-        // rollout stopped.
-        let replanned = loop {
-            if t + 1 >= frames {
-                break Replanned::EpisodeEnd;
-            }
-            if executed == horizon {
-                break Replanned::ChunkUsed;
-            }
-            for (p, dx) in predicted.iter_mut().zip(&chunk[executed][..3]) {
-                *p += f64::from(*dx);
-            }
-            elapsed += episode.timestamps[t + 1] - episode.timestamps[t];
-            t += 1;
-            executed += 1;
-            path.frames.push(t);
-            path.time_s.push(episode.timestamps[t]);
-            path.predicted.push(predicted);
-            path.recorded.push(position(t));
-            if elapsed >= duration && t + 1 < frames {
-                break Replanned::Duration;
-            }
-        };
+    while execution.t + 1 < frames && options.max_replans.is_none_or(|m| plans.len() < m) {
+        let frame = execution.t;
+        let planned = planner.plan(frame, plans.len())?;
+        let duration = f64::from(planned.prompts[0].duration_s);
+        let (executed, replanned) = execution.run(&planned.chunk, duration);
         plans.push(PlanReport {
             index: plans.len(),
-            frame: t - executed,
-            time_s: episode.timestamps[t - executed],
-            prompts,
-            targets,
-            chunk,
+            frame,
+            time_s: episode.timestamps[frame],
+            prompts: planned.prompts,
+            targets: planned.targets,
+            chunk: planned.chunk,
             executed_steps: executed,
-            recorded_actions: (t - executed..t)
+            recorded_actions: (frame..frame + executed)
                 .filter_map(|f| action_at(&episode, f))
                 .collect(),
             replanned,
         });
     }
-    let errors: Vec<f64> = path
-        .predicted
-        .iter()
-        .zip(&path.recorded)
-        .map(|(p, r)| distance(p, r))
-        .collect();
-    path.mean_error_m = errors.iter().sum::<f64>() / errors.len() as f64;
-    path.final_error_m = *errors.last().expect("the start point is always there");
-
+    let sample_config = policy.sample_config();
     Ok(RolloutReport {
         checkpoint: policy.trained.dir.clone(),
         trained_steps: policy.trained.state.step,
@@ -320,12 +223,183 @@ pub fn rollout(
         frames,
         sampler_steps: options.steps,
         seed: options.seed,
-        prompts: k,
-        horizon,
-        action_dim: width,
+        prompts: sample_config.prompts,
+        horizon: sample_config.horizon,
+        action_dim: sample_config.action_dim,
         plans,
-        trajectory: path,
+        trajectory: execution.finish(),
     })
+}
+
+/// What one plan needs beyond its frame: the policy, the episode and the run's options.
+struct Planner<'a> {
+    policy: &'a Policy,
+    stats: &'a DimStats,
+    episode: &'a Episode,
+    subtasks: &'a [Subtask],
+    options: &'a RolloutOptions,
+    device: &'a Device,
+}
+
+/// One plan's predictions, with the recorded targets of its frame.
+struct Planned {
+    prompts: Vec<PromptReport>,
+    targets: Vec<TargetReport>,
+    /// [H][action_dim], denormalised.
+    chunk: Vec<Vec<f32>>,
+}
+
+impl Planner<'_> {
+    /// The plan made at frame `t` as re-plan `index`: the K prompts decoded greedily, the
+    /// recorded targets at `t`, and the H-step chunk sampled and denormalised.
+    fn plan(&self, t: usize, index: usize) -> Result<Planned, TrainError> {
+        let policy = self.policy;
+        let sample_config = policy.sample_config();
+        let loader = policy.loader_config(1);
+        let (images, view_mask) =
+            load_window(self.episode, &sample_config.window_frames(t), &loader)?;
+        let sample = observed_sample(self.episode, self.subtasks, t, &sample_config)?;
+        let targets = target_reports(&sample.prompts);
+        let batch = Batch {
+            samples: vec![LoadedSample {
+                sample,
+                source: self.options.source,
+                images,
+                view_mask,
+            }],
+            cursor: Cursor::default(),
+        };
+        let batch = policy.builder.build(&batch, self.device)?;
+        let tokenizer = &policy.builder.tokenizer;
+        let decoded = decode_greedy(
+            policy.model(),
+            &batch.observations,
+            &batch.text,
+            tokenizer.eos,
+            tokenizer.pad,
+        );
+        let prompts = self.prompt_reports(&decoded)?;
+        let seed = self.options.seed.wrapping_add(index as u64);
+        let normalised = to_vec(sample_actions(
+            policy.model(),
+            &decoded.plan,
+            self.options.steps,
+            seed,
+        ));
+        let chunk = normalised
+            .chunks_exact(sample_config.action_dim)
+            .map(|row| {
+                let mut row = row.to_vec();
+                policy.denormalize(self.stats, &mut row);
+                row
+            })
+            .collect();
+        Ok(Planned {
+            prompts,
+            targets,
+            chunk,
+        })
+    }
+
+    /// The K decoded prompts with their captions as text.
+    fn prompt_reports(&self, decoded: &Decoded) -> stpi_data::Result<Vec<PromptReport>> {
+        let shape = &self.policy.trained.model_config.shape;
+        let c = shape.caption_tokens;
+        (0..shape.prompts)
+            .map(|p| {
+                let slot = p * c..(p + 1) * c;
+                let tokens: Vec<u32> = decoded.ids[slot.clone()]
+                    .iter()
+                    .zip(&decoded.valid[slot])
+                    .filter(|(_, v)| **v)
+                    .map(|(&id, _)| id)
+                    .collect();
+                let s = &decoded.spatial[p * 6..p * 6 + 6];
+                Ok(PromptReport {
+                    k: p,
+                    caption: self.policy.builder.tokenizer.decode(&tokens)?,
+                    tokens,
+                    ended: decoded.ended[p],
+                    center: [s[0], s[1], s[2]],
+                    size: [s[3], s[4], s[5]],
+                    duration_s: decoded.temporal[p],
+                })
+            })
+            .collect()
+    }
+}
+
+/// The open-loop execution: the current frame and the predicted end-effector path so far.
+struct Execution<'a> {
+    episode: &'a Episode,
+    t: usize,
+    predicted: [f64; 3],
+    path: Trajectory,
+}
+
+impl<'a> Execution<'a> {
+    fn start(episode: &'a Episode, t: usize) -> Self {
+        let position = episode.ee_poses[t].position;
+        Execution {
+            episode,
+            t,
+            predicted: position,
+            path: Trajectory {
+                frames: vec![t],
+                time_s: vec![episode.timestamps[t]],
+                predicted: vec![position],
+                recorded: vec![position],
+                mean_error_m: 0.0,
+                final_error_m: 0.0,
+            },
+        }
+    }
+
+    /// Executes `chunk` step by step until the sub-task's predicted `duration` (s) has
+    /// elapsed, the chunk is used up or the recording ends; the steps executed and why it
+    /// stopped.
+    fn run(&mut self, chunk: &[Vec<f32>], duration: f64) -> (usize, Replanned) {
+        let (episode, frames) = (self.episode, self.episode.len());
+        let (mut executed, mut elapsed) = (0, 0.0);
+        // The recording's end wins over the other reasons, so the last plan says why the
+        // rollout stopped.
+        let replanned = loop {
+            if self.t + 1 >= frames {
+                break Replanned::EpisodeEnd;
+            }
+            if executed == chunk.len() {
+                break Replanned::ChunkUsed;
+            }
+            for (p, dx) in self.predicted.iter_mut().zip(&chunk[executed][..3]) {
+                *p += f64::from(*dx);
+            }
+            elapsed += episode.timestamps[self.t + 1] - episode.timestamps[self.t];
+            self.t += 1;
+            executed += 1;
+            self.path.frames.push(self.t);
+            self.path.time_s.push(episode.timestamps[self.t]);
+            self.path.predicted.push(self.predicted);
+            self.path.recorded.push(episode.ee_poses[self.t].position);
+            if elapsed >= duration && self.t + 1 < frames {
+                break Replanned::Duration;
+            }
+        };
+        (executed, replanned)
+    }
+
+    /// The path with its mean and final error.
+    fn finish(self) -> Trajectory {
+        let mut path = self.path;
+        let errors: Vec<f64> = path
+            .predicted
+            .iter()
+            .zip(&path.recorded)
+            .map(|(p, r)| distance(p, r))
+            .collect();
+        path.mean_error_m = errors.iter().sum::<f64>() / errors.len() as f64;
+        path.final_error_m = *errors.last().expect("the start point is always there");
+        path
+    }
 }
 
 /// The sample the loader would build at frame `t`, or — between sub-tasks, where training has

@@ -1,41 +1,39 @@
 //! Measuring a trained ST-π over a dataset (`stpi-eval`): every sample of the sources visited
 //! once, in a fixed order (the sources interleaved, each in its own sample order), and per
 //! metric one sum and one count over all batches, so a metric is a mean over valid elements
-//! of the whole set, not a mean of batch means.
-//!
-//! - captions: token accuracy and exact match, teacher-forced (the argmax at each slot given
-//!   the true previous tokens, as training sees them) and greedy (decoded as at inference);
-//! - boxes: L1 over the valid dims (a point target has no size), centre L1, and the 3D IoU of
-//!   the axis-aligned boxes where the target has a size (a negative predicted size counts as
-//!   0);
-//! - durations: L1 in seconds;
-//! - actions (episode sources only): the flow-matching loss L_AE with flow times and noise drawn
-//!   as training draws them, and the MSE per action dim between chunks sampled with T Euler
-//!   steps and the recorded chunks, over the valid steps, both normalised (model units) and
-//!   denormalised (m, rad, gripper, s);
-//! - trajectory quality of the sampled chunks (denormalised, all H steps, in the per-step units
-//!   of the recording): mean jerk ‖Δ³p‖ = ‖Δx_{h+2} − 2Δx_{h+1} + Δx_h‖ and the spread (std)
-//!   of the per-step displacement ‖Δx_h‖ within a chunk, with the same figures of the recorded
-//!   chunks (their valid steps) as the reference.
+//! of the whole set, not a mean of batch means. Each family of metrics has its own module, with
+//! its running sums and the figures they finish into: [`captions`], [`boxes`], [`durations`],
+//! [`actions`] and the trajectory's [`smoothness`].
 
+pub mod actions;
+pub mod boxes;
+pub mod captions;
+pub mod durations;
+pub mod smoothness;
+
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use serde::Serialize;
-use stpi_data::actions::ACTION_REAL_DIM;
-use stpi_data::loader::{Batch, Cursor, LoadedSample, load_sample};
+use stpi_data::loader::{Batch, Cursor, LoadedSample, LoaderConfig, load_sample};
+use stpi_data::normalize::DimStats;
+use stpi_data::sample::SampleConfig;
 use stpi_data::source::SampleSource;
 use stpi_losses::{flow_pair, sample_flow_times};
 use stpi_model::flow::{sample_actions, seeded_noise};
+use stpi_model::stpi::{Plan, PlanReadout};
 
-use crate::policy::{Policy, decode_greedy, to_vec};
-use crate::train::TrainError;
-
-/// Names of the real action dims, in order (SPEC §3.9).
-pub const ACTION_DIMS: [&str; ACTION_REAL_DIM] =
-    ["dx", "dy", "dz", "drx", "dry", "drz", "gripper", "dt"];
+use self::actions::{ActionMetrics, ActionSums, StepRows};
+use self::boxes::{BoxSums, SpatialMetrics};
+use self::captions::{CaptionMetrics, CaptionSums, Greedy};
+use self::durations::{DurationSums, TemporalMetrics};
+use self::smoothness::{SmoothnessSums, TrajectoryMetrics};
+use super::{Policy, decode_greedy, to_vec};
+use crate::batch::ModelBatch;
+use crate::error::TrainError;
 
 pub struct EvalOptions {
     /// Stop after this many batches (default: every sample once).
@@ -50,73 +48,10 @@ pub struct EvalOptions {
 }
 
 #[derive(Clone, Debug, Serialize)]
-pub struct CaptionMetrics {
-    /// Prompts with a caption target.
-    pub prompts: u64,
-    /// Valid caption tokens (EOS included).
-    pub tokens: u64,
-    pub token_accuracy_teacher_forced: Option<f64>,
-    pub exact_match_teacher_forced: Option<f64>,
-    /// `None` under `--no-greedy`.
-    pub token_accuracy_greedy: Option<f64>,
-    pub exact_match_greedy: Option<f64>,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct SpatialMetrics {
-    /// Valid box values (centre and, where known, size).
-    pub values: u64,
-    /// Mean |pred − target| over the valid values, metres.
-    pub l1_m: Option<f64>,
-    /// The same over the centre values only.
-    pub center_l1_m: Option<f64>,
-    /// Targets with a size, the ones IoU is measured on.
-    pub boxes: u64,
-    pub iou_3d: Option<f64>,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct TemporalMetrics {
-    pub prompts: u64,
-    pub duration_l1_s: Option<f64>,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct ActionMetrics {
-    /// Valid (step, dim) pairs of the recorded chunks.
-    pub values: u64,
-    /// L_AE as training computes it, normalised units.
-    pub flow_loss: Option<f64>,
-    /// The names of the per-dim vectors' entries.
-    pub dims: Vec<String>,
-    /// Sampled against recorded chunks, normalised units: mean and per dim.
-    pub mse_normalized: Option<f64>,
-    pub mse_normalized_per_dim: Vec<Option<f64>>,
-    /// The same denormalised (m², rad², gripper², s²).
-    pub mse_per_dim: Vec<Option<f64>>,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct TrajectoryMetrics {
-    /// Sampled chunks of samples with actions.
-    pub chunks: u64,
-    /// Mean ‖Δ³p‖ per step of the sampled chunks (m); needs H ≥ 3.
-    pub mean_jerk_m: Option<f64>,
-    /// Mean over chunks of the std of ‖Δx_h‖ (m).
-    pub step_spread_m: Option<f64>,
-    /// Mean ‖Δx_h‖ (m), for scale.
-    pub mean_step_m: Option<f64>,
-    /// The same three figures of the recorded chunks, over their valid steps.
-    pub recorded_mean_jerk_m: Option<f64>,
-    pub recorded_step_spread_m: Option<f64>,
-    pub recorded_mean_step_m: Option<f64>,
-}
-
-#[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
-    pub checkpoint: std::path::PathBuf,
+    pub checkpoint: PathBuf,
     pub trained_steps: u64,
-    pub sources: Vec<std::path::PathBuf>,
+    pub sources: Vec<PathBuf>,
     pub batches: usize,
     pub samples: usize,
     pub sampler_steps: usize,
@@ -134,41 +69,33 @@ pub struct EvalReport {
 #[derive(Clone, Copy, Debug, Default)]
 struct Mean {
     sum: f64,
-    n: u64,
+    count: u64,
 }
 
 impl Mean {
-    fn add(&mut self, v: f64) {
-        self.sum += v;
-        self.n += 1;
+    fn add(&mut self, value: f64) {
+        self.sum += value;
+        self.count += 1;
     }
 
-    fn get(self) -> Option<f64> {
-        (self.n > 0).then(|| self.sum / self.n as f64)
+    /// A hit counts 1, a miss 0: the mean is the rate.
+    fn add_hit(&mut self, hit: bool) {
+        self.add(f64::from(u8::from(hit)));
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
     }
 }
 
+/// Every family's running sums.
 #[derive(Default)]
 struct Sums {
-    token_tf: Mean,
-    exact_tf: Mean,
-    token_greedy: Mean,
-    exact_greedy: Mean,
-    spatial: Mean,
-    center: Mean,
-    iou: Mean,
-    duration: Mean,
-    flow: Mean,
-    mse_norm: Mean,
-    mse_norm_dim: [Mean; ACTION_REAL_DIM],
-    mse_dim: [Mean; ACTION_REAL_DIM],
-    chunks: u64,
-    jerk: Mean,
-    spread: Mean,
-    step: Mean,
-    rec_jerk: Mean,
-    rec_spread: Mean,
-    rec_step: Mean,
+    captions: CaptionSums,
+    boxes: BoxSums,
+    durations: DurationSums,
+    actions: ActionSums,
+    smoothness: SmoothnessSums,
 }
 
 /// splitmix64 over (seed, batch, purpose): unrelated streams for neighbouring batches.
@@ -200,221 +127,47 @@ pub fn evaluate(
     options: &EvalOptions,
     device: &Device,
 ) -> Result<EvalReport, TrainError> {
-    let refused = TrainError::Refused;
-    if options.steps == 0 || options.batch_size == 0 {
-        return Err(refused(
-            "--steps and --batch-size must be at least 1".into(),
-        ));
+    if options.steps == 0 {
+        return Err(TrainError::Zero { option: "steps" });
     }
-    let model = policy.model();
-    let config = &policy.trained.model_config;
-    let sample_config = policy.sample_config();
-    let loader = policy.loader_config(options.batch_size);
-    let tokenizer = &policy.builder.tokenizer;
-    let stats = policy.builder.action_stats.as_ref();
-    let (k, c) = (config.shape.prompts, config.shape.caption_tokens);
-    let (h, a) = (config.shape.horizon, config.action_dim);
-
+    if options.batch_size == 0 {
+        return Err(TrainError::Zero {
+            option: "batch_size",
+        });
+    }
     let order = visit_order(sources);
     let mut batches: Vec<&[(usize, usize)]> = order.chunks(options.batch_size).collect();
     if let Some(n) = options.batches {
         batches.truncate(n);
     }
     if batches.is_empty() {
-        return Err(refused("the sources hold no samples".into()));
+        return Err(TrainError::NoSamples);
     }
+    let stats = policy.builder.action_stats.as_ref();
+    let sample_config = policy.sample_config();
+    let loader = policy.loader_config(options.batch_size);
     let mut sums = Sums::default();
     let mut samples = 0;
-    for (bi, pairs) in batches.iter().enumerate() {
-        let loaded = pairs
-            .iter()
-            .map(|&(s, i)| {
-                let (sample, images, view_mask) =
-                    load_sample(sources[s].as_ref(), i, &sample_config, &loader)?;
-                Ok(LoadedSample {
-                    sample,
-                    source: s,
-                    images,
-                    view_mask,
-                })
-            })
-            .collect::<stpi_data::Result<Vec<_>>>()?;
-        let batch = Batch {
-            samples: loaded,
-            cursor: Cursor::default(),
-        };
+    for (index, pairs) in batches.iter().enumerate() {
+        let batch = load_batch(sources, pairs, &sample_config, &loader)?;
+        samples += batch.samples.len();
         let mb = policy.builder.build(&batch, device)?;
-        let b = mb.samples;
-        samples += b;
-        let t = &mb.targets;
+        let model = policy.model();
         let plan = model.plan(&mb.observations, mb.text.clone());
         let readout = model.readout(&plan);
-
-        // Captions: [b, K, C] targets and masks on the host.
-        let target_ids: Vec<i64> = t.captions.clone().into_data().iter::<i64>().collect();
-        let mask: Vec<bool> = mb.text.caption_valid.clone();
-        let predicted: Vec<i64> = readout
-            .caption_logits
-            .argmax(3)
-            .into_data()
-            .iter::<i64>()
-            .collect();
-        let greedy = options.greedy.then(|| {
-            decode_greedy(
-                model,
-                &mb.observations,
-                &mb.text,
-                tokenizer.eos,
-                tokenizer.pad,
-            )
-        });
-        for p in 0..b * k {
-            let slot = p * c..(p + 1) * c;
-            if !mask[slot.clone()].iter().any(|&m| m) {
-                continue;
-            }
-            let mut all_tf = true;
-            for i in slot.clone().filter(|&i| mask[i]) {
-                let hit = predicted[i] == target_ids[i];
-                sums.token_tf.add(f64::from(u8::from(hit)));
-                all_tf &= hit;
-            }
-            sums.exact_tf.add(f64::from(u8::from(all_tf)));
-            if let Some(g) = &greedy {
-                for i in slot.clone().filter(|&i| mask[i]) {
-                    let hit = g.valid[i] && i64::from(g.ids[i]) == target_ids[i];
-                    sums.token_greedy.add(f64::from(u8::from(hit)));
-                }
-                let same = slot.clone().all(|i| {
-                    g.valid[i] == mask[i] && (!mask[i] || i64::from(g.ids[i]) == target_ids[i])
-                });
-                sums.exact_greedy.add(f64::from(u8::from(same)));
-            }
-        }
-
-        // Boxes and durations.
-        let spatial = to_vec(readout.spatial);
-        let spatial_t = to_vec(t.spatial.clone());
-        let spatial_m: Vec<bool> = t.spatial_mask.clone().into_data().iter::<bool>().collect();
-        for p in 0..b * k {
-            let (pred, want, m) = (
-                &spatial[p * 6..p * 6 + 6],
-                &spatial_t[p * 6..p * 6 + 6],
-                &spatial_m[p * 6..p * 6 + 6],
-            );
-            for d in (0..6).filter(|&d| m[d]) {
-                let e = f64::from((pred[d] - want[d]).abs());
-                sums.spatial.add(e);
-                if d < 3 {
-                    sums.center.add(e);
-                }
-            }
-            if m.iter().all(|&v| v) {
-                sums.iou.add(iou_3d(pred, want));
-            }
-        }
-        let temporal = to_vec(readout.temporal);
-        let temporal_t = to_vec(t.temporal.clone());
-        let temporal_m: Vec<bool> = t.temporal_mask.clone().into_data().iter::<bool>().collect();
-        for p in (0..b * k).filter(|&p| temporal_m[p]) {
-            sums.duration
-                .add(f64::from((temporal[p] - temporal_t[p]).abs()));
-        }
-
+        measure_captions(policy, &mb, &readout, options.greedy, &mut sums.captions);
+        measure_heads(&mb, &readout, &mut sums);
         // Actions: only with statistics (the targets are normalised with them).
-        let Some(stats) = stats else { continue };
-        let step_mask: Vec<bool> = t.step_mask.clone().into_data().iter::<bool>().collect();
-        let dim_mask: Vec<bool> = t.dim_mask.clone().into_data().iter::<bool>().collect();
-        let targets = to_vec(t.actions.clone());
-        let tau = sample_flow_times(
-            &mut ChaCha8Rng::seed_from_u64(stream(options.seed, bi as u64, 1)),
-            b,
-        );
-        let noise = seeded_noise([b, h, a], stream(options.seed, bi as u64, 2), device);
-        let pair = flow_pair(
-            t.actions.clone(),
-            noise,
-            Tensor::from_floats(tau.as_slice(), device),
-        )
-        .map_err(|e| refused(e.to_string()))?;
-        let v = to_vec(model.velocity(&plan, pair.noisy_actions, &tau));
-        let u = to_vec(pair.velocity);
-        let sampled = to_vec(sample_actions(
-            model,
-            &plan,
-            options.steps,
-            stream(options.seed, bi as u64, 3),
-        ));
-        for s in 0..b {
-            let valid_step = |step: usize| step_mask[s * h + step];
-            if !(0..h).any(valid_step) {
-                continue;
-            }
-            let row = |step: usize| (s * h + step) * a;
-            let sampled_rows: Vec<Vec<f32>> = (0..h)
-                .map(|step| {
-                    let mut r = sampled[row(step)..row(step) + a].to_vec();
-                    policy.denormalize(stats, &mut r);
-                    r
-                })
-                .collect();
-            let recorded_rows = &batch.samples[s].sample.actions.values;
-            for step in (0..h).filter(|&step| valid_step(step)) {
-                let o = row(step);
-                for d in (0..a).filter(|&d| dim_mask[d]) {
-                    sums.flow.add(f64::from(v[o + d] - u[o + d]).powi(2));
-                    let e = f64::from(sampled[o + d] - targets[o + d]).powi(2);
-                    sums.mse_norm.add(e);
-                    if d < ACTION_REAL_DIM {
-                        sums.mse_norm_dim[d].add(e);
-                        let raw = f64::from(recorded_rows[step * a + d]);
-                        sums.mse_dim[d].add((f64::from(sampled_rows[step][d]) - raw).powi(2));
-                    }
-                }
-            }
-            sums.chunks += 1;
-            let dx = |rows: &[&[f32]]| -> Vec<[f64; 3]> {
-                rows.iter()
-                    .map(|r| [f64::from(r[0]), f64::from(r[1]), f64::from(r[2])])
-                    .collect()
+        if let Some(stats) = stats {
+            let inputs = ChunkInputs {
+                loaded: &batch,
+                model_batch: &mb,
+                plan: &plan,
             };
-            let sampled_dx = dx(&sampled_rows.iter().map(Vec::as_slice).collect::<Vec<_>>());
-            let valid_prefix = (0..h).take_while(|&step| valid_step(step)).count();
-            let recorded_dx = dx(&(0..valid_prefix)
-                .map(|step| &recorded_rows[step * a..step * a + 3])
-                .collect::<Vec<_>>());
-            smoothness(
-                &sampled_dx,
-                &mut sums.jerk,
-                &mut sums.spread,
-                &mut sums.step,
-            );
-            smoothness(
-                &recorded_dx,
-                &mut sums.rec_jerk,
-                &mut sums.rec_spread,
-                &mut sums.rec_step,
-            );
+            let draws = Draws::of_batch(options, index);
+            measure_actions(policy, stats, &inputs, &draws, &mut sums, device)?;
         }
     }
-
-    let actions = stats.map(|_| ActionMetrics {
-        values: sums.mse_norm.n,
-        flow_loss: sums.flow.get(),
-        dims: ACTION_DIMS.iter().map(|s| s.to_string()).collect(),
-        mse_normalized: sums.mse_norm.get(),
-        mse_normalized_per_dim: sums.mse_norm_dim.iter().map(|m| m.get()).collect(),
-        mse_per_dim: sums.mse_dim.iter().map(|m| m.get()).collect(),
-    });
-    let trajectory = stats.map(|_| TrajectoryMetrics {
-        chunks: sums.chunks,
-        mean_jerk_m: sums.jerk.get(),
-        step_spread_m: sums.spread.get(),
-        mean_step_m: sums.step.get(),
-        recorded_mean_jerk_m: sums.rec_jerk.get(),
-        recorded_step_spread_m: sums.rec_spread.get(),
-        recorded_mean_step_m: sums.rec_step.get(),
-    });
     Ok(EvalReport {
         checkpoint: policy.trained.dir.clone(),
         trained_steps: policy.trained.state.step,
@@ -424,68 +177,206 @@ pub fn evaluate(
         sampler_steps: options.steps,
         seed: options.seed,
         normalization: format!("{:?}", policy.builder.normalization).to_lowercase(),
-        captions: CaptionMetrics {
-            prompts: sums.exact_tf.n,
-            tokens: sums.token_tf.n,
-            token_accuracy_teacher_forced: sums.token_tf.get(),
-            exact_match_teacher_forced: sums.exact_tf.get(),
-            token_accuracy_greedy: sums.token_greedy.get(),
-            exact_match_greedy: sums.exact_greedy.get(),
-        },
-        spatial: SpatialMetrics {
-            values: sums.spatial.n,
-            l1_m: sums.spatial.get(),
-            center_l1_m: sums.center.get(),
-            boxes: sums.iou.n,
-            iou_3d: sums.iou.get(),
-        },
-        temporal: TemporalMetrics {
-            prompts: sums.duration.n,
-            duration_l1_s: sums.duration.get(),
-        },
-        actions,
-        trajectory,
+        captions: sums.captions.finish(),
+        spatial: sums.boxes.finish(),
+        temporal: sums.durations.finish(),
+        actions: stats.map(|_| sums.actions.finish()),
+        trajectory: stats.map(|_| sums.smoothness.finish()),
     })
 }
 
-/// IoU of two axis-aligned boxes given as [cx, cy, cz, sx, sy, sz]; a negative size is an
-/// empty box.
-pub fn iou_3d(a: &[f32], b: &[f32]) -> f64 {
-    let mut inter = 1.0;
-    let (mut va, mut vb) = (1.0, 1.0);
-    for d in 0..3 {
-        let (sa, sb) = (f64::from(a[d + 3]).max(0.0), f64::from(b[d + 3]).max(0.0));
-        let (ca, cb) = (f64::from(a[d]), f64::from(b[d]));
-        let lo = (ca - sa / 2.0).max(cb - sb / 2.0);
-        let hi = (ca + sa / 2.0).min(cb + sb / 2.0);
-        inter *= (hi - lo).max(0.0);
-        va *= sa;
-        vb *= sb;
-    }
-    let union = va + vb - inter;
-    if union > 0.0 { inter / union } else { 0.0 }
+/// The samples `pairs` names, loaded as the training loader loads them.
+fn load_batch(
+    sources: &[Arc<dyn SampleSource>],
+    pairs: &[(usize, usize)],
+    sample_config: &SampleConfig,
+    loader: &LoaderConfig,
+) -> Result<Batch, TrainError> {
+    let samples = pairs
+        .iter()
+        .map(|&(source, i)| {
+            let (sample, images, view_mask) =
+                load_sample(sources[source].as_ref(), i, sample_config, loader)?;
+            Ok(LoadedSample {
+                sample,
+                source,
+                images,
+                view_mask,
+            })
+        })
+        .collect::<stpi_data::Result<Vec<_>>>()?;
+    Ok(Batch {
+        samples,
+        cursor: Cursor::default(),
+    })
 }
 
-/// Adds one chunk's mean jerk, step spread and mean step (per-step displacements `dx`) to the
-/// running means; a figure needs 3, 2 and 1 steps.
-fn smoothness(dx: &[[f64; 3]], jerk: &mut Mean, spread: &mut Mean, step: &mut Mean) {
-    let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let steps: Vec<f64> = dx.iter().map(|&v| norm(v)).collect();
-    if !steps.is_empty() {
-        step.add(steps.iter().sum::<f64>() / steps.len() as f64);
+/// Teacher-forced and, with `greedy`, greedily decoded captions against their targets.
+fn measure_captions(
+    policy: &Policy,
+    mb: &ModelBatch,
+    readout: &PlanReadout,
+    greedy: bool,
+    sums: &mut CaptionSums,
+) {
+    let shape = &policy.trained.model_config.shape;
+    let (k, c) = (shape.prompts, shape.caption_tokens);
+    // [b, K, C] targets, masks and argmaxes on the host.
+    let target: Vec<i64> = mb
+        .targets
+        .captions
+        .clone()
+        .into_data()
+        .iter::<i64>()
+        .collect();
+    let valid = &mb.text.caption_valid;
+    let teacher_forced: Vec<i64> = readout
+        .caption_logits
+        .clone()
+        .argmax(3)
+        .into_data()
+        .iter::<i64>()
+        .collect();
+    let tokenizer = &policy.builder.tokenizer;
+    let decoded = greedy.then(|| {
+        decode_greedy(
+            policy.model(),
+            &mb.observations,
+            &mb.text,
+            tokenizer.eos,
+            tokenizer.pad,
+        )
+    });
+    for p in 0..mb.samples * k {
+        let slot = p * c..(p + 1) * c;
+        let greedy = decoded.as_ref().map(|g| Greedy {
+            ids: &g.ids[slot.clone()],
+            decoded: &g.valid[slot.clone()],
+        });
+        sums.add(
+            &target[slot.clone()],
+            &valid[slot.clone()],
+            &teacher_forced[slot],
+            greedy,
+        );
     }
-    if steps.len() >= 2 {
-        let mean = steps.iter().sum::<f64>() / steps.len() as f64;
-        let var = steps.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / steps.len() as f64;
-        spread.add(var.sqrt());
+}
+
+/// The box and duration heads against their targets.
+fn measure_heads(mb: &ModelBatch, readout: &PlanReadout, sums: &mut Sums) {
+    let t = &mb.targets;
+    let spatial = to_vec(readout.spatial.clone());
+    let spatial_target = to_vec(t.spatial.clone());
+    let spatial_valid: Vec<bool> = t.spatial_mask.clone().into_data().iter::<bool>().collect();
+    let prompts = spatial.len() / 6;
+    for p in 0..prompts {
+        let values = p * 6..p * 6 + 6;
+        sums.boxes.add(
+            &spatial[values.clone()],
+            &spatial_target[values.clone()],
+            &spatial_valid[values],
+        );
     }
-    if dx.len() >= 3 {
-        let jerks: Vec<f64> = dx
-            .windows(3)
-            .map(|w| norm([0, 1, 2].map(|d| w[2][d] - 2.0 * w[1][d] + w[0][d])))
+    let temporal = to_vec(readout.temporal.clone());
+    let temporal_target = to_vec(t.temporal.clone());
+    let temporal_valid: Vec<bool> = t.temporal_mask.clone().into_data().iter::<bool>().collect();
+    for p in (0..prompts).filter(|&p| temporal_valid[p]) {
+        sums.durations.add(temporal[p], temporal_target[p]);
+    }
+}
+
+/// The random draws of one batch: flow times, flow-matching noise, the sampler's seed.
+struct Draws {
+    seed: u64,
+    batch: u64,
+    steps: usize,
+}
+
+impl Draws {
+    fn of_batch(options: &EvalOptions, batch: usize) -> Self {
+        Draws {
+            seed: options.seed,
+            batch: batch as u64,
+            steps: options.steps,
+        }
+    }
+
+    fn stream(&self, purpose: u64) -> u64 {
+        stream(self.seed, self.batch, purpose)
+    }
+}
+
+/// One batch as the action metrics read it: the recorded chunks in action units, the targets
+/// in model units, and the plan the expert acts on.
+struct ChunkInputs<'a> {
+    loaded: &'a Batch,
+    model_batch: &'a ModelBatch,
+    plan: &'a Plan,
+}
+
+/// The flow-matching loss at drawn flow times, and chunks sampled with T Euler steps, against
+/// the recorded chunks; then the smoothness of both.
+fn measure_actions(
+    policy: &Policy,
+    stats: &DimStats,
+    inputs: &ChunkInputs<'_>,
+    draws: &Draws,
+    sums: &mut Sums,
+    device: &Device,
+) -> Result<(), TrainError> {
+    let (batch, mb, plan) = (inputs.loaded, inputs.model_batch, inputs.plan);
+    let model = policy.model();
+    let shape = &policy.trained.model_config;
+    let (b, h, a) = (mb.samples, shape.shape.horizon, shape.action_dim);
+    let t = &mb.targets;
+    let step_valid: Vec<bool> = t.step_mask.clone().into_data().iter::<bool>().collect();
+    let dim_valid: Vec<bool> = t.dim_mask.clone().into_data().iter::<bool>().collect();
+    let targets = to_vec(t.actions.clone());
+    let tau = sample_flow_times(&mut ChaCha8Rng::seed_from_u64(draws.stream(1)), b);
+    let noise = seeded_noise([b, h, a], draws.stream(2), device);
+    let pair = flow_pair(
+        t.actions.clone(),
+        noise,
+        Tensor::from_floats(tau.as_slice(), device),
+    )?;
+    let velocity = to_vec(model.velocity(plan, pair.noisy_actions, &tau));
+    let target_velocity = to_vec(pair.velocity);
+    let sampled = to_vec(sample_actions(model, plan, draws.steps, draws.stream(3)));
+    for s in 0..b {
+        let valid_step = |step: usize| step_valid[s * h + step];
+        if !(0..h).any(valid_step) {
+            continue;
+        }
+        let row = |step: usize| (s * h + step) * a..(s * h + step + 1) * a;
+        let denormalized: Vec<Vec<f32>> = (0..h)
+            .map(|step| {
+                let mut r = sampled[row(step)].to_vec();
+                policy.denormalize(stats, &mut r);
+                r
+            })
             .collect();
-        jerk.add(jerks.iter().sum::<f64>() / jerks.len() as f64);
+        let recorded = &batch.samples[s].sample.actions.values;
+        for step in (0..h).filter(|&step| valid_step(step)) {
+            let rows = StepRows {
+                velocity: &velocity[row(step)],
+                target_velocity: &target_velocity[row(step)],
+                sampled: &sampled[row(step)],
+                recorded: &targets[row(step)],
+                sampled_denormalized: &denormalized[step],
+                recorded_raw: &recorded[step * a..(step + 1) * a],
+            };
+            sums.actions.add_step(&rows, &dim_valid);
+        }
+        let dx = |rows: &mut dyn Iterator<Item = &[f32]>| -> Vec<[f64; 3]> {
+            rows.map(|r| [0, 1, 2].map(|d| f64::from(r[d]))).collect()
+        };
+        let valid_prefix = (0..h).take_while(|&step| valid_step(step)).count();
+        sums.smoothness.add_chunk(
+            &dx(&mut denormalized.iter().map(Vec::as_slice)),
+            &dx(&mut (0..valid_prefix).map(|step| &recorded[step * a..step * a + 3])),
+        );
     }
+    Ok(())
 }
 
 /// The report as an aligned table for the terminal.
@@ -624,35 +515,6 @@ pub fn markdown_row(report: &EvalReport, label: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn iou_of_boxes_by_hand() {
-        let unit = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0];
-        assert_eq!(iou_3d(&unit, &unit), 1.0);
-        // Shifted by half a side along x: overlap 0.5, union 1.5.
-        let shifted = [0.5, 0.0, 0.0, 1.0, 1.0, 1.0];
-        assert!((iou_3d(&unit, &shifted) - 1.0 / 3.0).abs() < 1e-12);
-        assert_eq!(iou_3d(&unit, &[3.0, 0.0, 0.0, 1.0, 1.0, 1.0]), 0.0);
-        assert_eq!(iou_3d(&unit, &[0.0, 0.0, 0.0, -1.0, 1.0, 1.0]), 0.0);
-    }
-
-    #[test]
-    fn smoothness_of_a_constant_and_an_accelerating_path() {
-        let (mut j, mut s, mut m) = (Mean::default(), Mean::default(), Mean::default());
-        smoothness(&[[0.01, 0.0, 0.0]; 4], &mut j, &mut s, &mut m);
-        assert_eq!((j.get(), s.get()), (Some(0.0), Some(0.0)));
-        assert!((m.get().unwrap() - 0.01).abs() < 1e-12);
-        // Steps 0, 1, 4 (x = h²): the third difference of the positions is 2 each time.
-        let (mut j, mut s, mut m) = (Mean::default(), Mean::default(), Mean::default());
-        smoothness(
-            &[[0.0; 3], [1.0, 0.0, 0.0], [4.0, 0.0, 0.0]],
-            &mut j,
-            &mut s,
-            &mut m,
-        );
-        assert_eq!(j.get(), Some(2.0));
-        assert!(s.get().unwrap() > 0.0);
-    }
 
     #[test]
     fn sources_are_interleaved_and_each_sample_visited_once() {

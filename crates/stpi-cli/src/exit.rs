@@ -1,0 +1,65 @@
+//! Errors out of a binary: one line on stderr, `error: ` and the library's message with the
+//! flag that sets the value at fault, then a non-zero exit status. The libraries' errors name
+//! files, fields and values; which flag set them is known only here.
+
+use std::process::ExitCode;
+
+use stpi_train::checkpoint::CheckpointError;
+use stpi_train::error::TrainError;
+
+/// The binary whose flags the messages name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tool {
+    Train,
+    /// `stpi-infer` and `stpi-eval`: a checkpoint put to use.
+    Policy,
+}
+
+/// Prints `error: <message>` and gives the failure status.
+pub fn fail(message: &str) -> ExitCode {
+    eprintln!("error: {message}");
+    ExitCode::FAILURE
+}
+
+/// `error`'s message with the flag hint `tool` gives.
+pub fn message(error: &TrainError, tool: Tool) -> String {
+    use TrainError as E;
+    let hint = |hint: &str| format!("{error}{hint}");
+    match error {
+        E::ResumeAndInitFrom => {
+            "--resume continues this run and --init-from starts it from another; give one".into()
+        }
+        E::RestartAndResume => {
+            "--restart starts the run over and --resume continues it; give one".into()
+        }
+        E::RunFolderTaken { .. } => hint(
+            "; continue it with --resume, start over with --restart (deletes its checkpoints \
+             and metrics), or choose another --run-dir",
+        ),
+        E::ResumeStage { .. } => {
+            hint(": --resume continues the same run; start a new stage from it with --init-from")
+        }
+        E::ResumeShape { .. } => hint(
+            "; resume with the config the run started with, or start a new run with \
+             --init-from",
+        ),
+        E::InitShape { .. } => format!("--init-from {error}"),
+        E::NonFinite { .. } => hint("; or pass --skip-nonfinite to skip such batches"),
+        E::Checkpoint(CheckpointError::Damaged { .. }) => match tool {
+            Tool::Train => hint("; resume from an older one with --resume <dir>"),
+            Tool::Policy => hint(
+                "; pass an older checkpoint folder (<run>/checkpoints/step-NNNNNNNN) to \
+                 --checkpoint",
+            ),
+        },
+        E::NoCheckpoint { .. } => format!("--checkpoint {error}"),
+        E::CheckpointInput { .. } => hint("; run from there, or pass that folder as --root"),
+        E::SourceIndex { index, .. } | E::NoEpisodes { index, .. } => {
+            format!("--source {index}: {error}")
+        }
+        E::EpisodeIndex { episode, .. } => format!("--episode {episode}: {error}"),
+        E::StartFrame { start, .. } => format!("--start-frame {start}: {error}"),
+        E::Zero { option } => format!("--{} must be at least 1", option.replace('_', "-")),
+        _ => error.to_string(),
+    }
+}
