@@ -10,6 +10,7 @@
 //! predicted end-effector path integrates the predicted Δx from the recorded start position.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use burn::tensor::Device;
 use serde::Serialize;
@@ -21,6 +22,7 @@ use stpi_data::normalize::DimStats;
 use stpi_data::plot::{Path3, plot_paths};
 use stpi_data::sample::{PromptTarget, Sample, SampleConfig, assemble, current_subtask};
 use stpi_data::sidecar::Subtask;
+use stpi_data::source::EpisodeSource;
 use stpi_model::flow::sample_actions;
 
 use super::{Decoded, Policy, decode_greedy, to_vec};
@@ -152,24 +154,9 @@ pub fn rollout(
     }
     let stats = policy.action_stats()?;
     let source = policy.episode_source(options.source)?;
-    let count = source.episode_count();
     let source_path = policy.sources()[options.source].path().to_path_buf();
-    if options.episode >= count {
-        return Err(TrainError::EpisodeIndex {
-            episode: options.episode,
-            source_index: options.source,
-            source_path,
-            count,
-        });
-    }
-    let episode = source.episode(options.episode)?;
+    let episode = robot_episode(&source, options, &source_path)?;
     let subtasks = source.subtasks(options.episode);
-    if !episode.has_actions() {
-        return Err(TrainError::NotRobotEpisode {
-            episode: options.episode,
-            source_path,
-        });
-    }
     let frames = episode.len();
     let start = options
         .start_frame
@@ -229,6 +216,31 @@ pub fn rollout(
         plans,
         trajectory: execution.finish(),
     })
+}
+
+/// The episode `options` names, refused when out of range or without end-effector poses.
+fn robot_episode(
+    source: &EpisodeSource,
+    options: &RolloutOptions,
+    source_path: &Path,
+) -> Result<Arc<Episode>, TrainError> {
+    let count = source.episode_count();
+    if options.episode >= count {
+        return Err(TrainError::EpisodeIndex {
+            episode: options.episode,
+            source_index: options.source,
+            source_path: source_path.to_path_buf(),
+            count,
+        });
+    }
+    let episode = source.episode(options.episode)?;
+    if !episode.has_actions() {
+        return Err(TrainError::NotRobotEpisode {
+            episode: options.episode,
+            source_path: source_path.to_path_buf(),
+        });
+    }
+    Ok(episode)
 }
 
 /// What one plan needs beyond its frame: the policy, the episode and the run's options.

@@ -381,90 +381,21 @@ fn measure_actions(
 
 /// The report as an aligned table for the terminal.
 pub fn table(report: &EvalReport) -> String {
-    let show = |v: Option<f64>| match v {
-        None => "n/a".to_string(),
-        // Small errors (m² of 1 cm steps) would print as 0.0000.
-        Some(v) if v != 0.0 && v.abs() < 1e-3 => format!("{v:.3e}"),
-        Some(v) => format!("{v:.4}"),
-    };
-    let mut rows: Vec<(String, String, String)> = Vec::new();
-    let mut row = |name: &str, value: Option<f64>, note: String| {
-        rows.push((name.to_string(), show(value), note));
-    };
-    let cap = &report.captions;
-    let note = |n: u64, what: &str| format!("{n} {what}");
-    row(
-        "caption token accuracy (teacher-forced)",
-        cap.token_accuracy_teacher_forced,
-        note(cap.tokens, "tokens"),
-    );
-    row(
-        "caption exact match (teacher-forced)",
-        cap.exact_match_teacher_forced,
-        note(cap.prompts, "captions"),
-    );
-    row(
-        "caption token accuracy (greedy)",
-        cap.token_accuracy_greedy,
-        note(cap.tokens, "tokens"),
-    );
-    row(
-        "caption exact match (greedy)",
-        cap.exact_match_greedy,
-        note(cap.prompts, "captions"),
-    );
-    let sp = &report.spatial;
-    row("spatial L1 (m)", sp.l1_m, note(sp.values, "values"));
-    row("box centre L1 (m)", sp.center_l1_m, String::new());
-    row("box 3D IoU", sp.iou_3d, note(sp.boxes, "boxes with a size"));
-    let tp = &report.temporal;
-    row(
-        "duration L1 (s)",
-        tp.duration_l1_s,
-        note(tp.prompts, "prompts"),
-    );
-    if let Some(ac) = &report.actions {
-        row(
-            "flow-matching loss",
-            ac.flow_loss,
-            "normalised units".into(),
-        );
-        row(
-            "action MSE (normalised)",
-            ac.mse_normalized,
-            format!("{} values, T = {}", ac.values, report.sampler_steps),
-        );
-        for (d, name) in ac.dims.iter().enumerate() {
-            row(
-                &format!("  MSE {name} (normalised)"),
-                ac.mse_normalized_per_dim[d],
-                format!("denormalised {}", show(ac.mse_per_dim[d])),
-            );
-        }
+    let mut rows = Rows::default();
+    head_rows(report, &mut rows);
+    if let Some(actions) = &report.actions {
+        action_rows(actions, report.sampler_steps, &mut rows);
     }
-    if let Some(tr) = &report.trajectory {
-        row(
-            "mean jerk (m/step³)",
-            tr.mean_jerk_m,
-            format!("recorded {}", show(tr.recorded_mean_jerk_m)),
-        );
-        row(
-            "step-size spread (m)",
-            tr.step_spread_m,
-            format!("recorded {}", show(tr.recorded_step_spread_m)),
-        );
-        row(
-            "mean step (m)",
-            tr.mean_step_m,
-            format!(
-                "recorded {}; {} chunks",
-                show(tr.recorded_mean_step_m),
-                tr.chunks
-            ),
-        );
+    if let Some(trajectory) = &report.trajectory {
+        trajectory_rows(trajectory, &mut rows);
     }
-    let width = rows.iter().map(|r| r.0.chars().count()).max().unwrap_or(0);
-    let value_width = rows.iter().map(|r| r.1.len()).max().unwrap_or(0);
+    let width = rows
+        .0
+        .iter()
+        .map(|r| r.0.chars().count())
+        .max()
+        .unwrap_or(0);
+    let value_width = rows.0.iter().map(|r| r.1.len()).max().unwrap_or(0);
     let mut out = format!(
         "{} ({} trained steps): {} samples in {} batches\n",
         report.checkpoint.display(),
@@ -472,7 +403,7 @@ pub fn table(report: &EvalReport) -> String {
         report.samples,
         report.batches
     );
-    for (name, value, note) in rows {
+    for (name, value, note) in rows.0 {
         let pad = width - name.chars().count();
         out.push_str(&format!(
             "{name}{}  {value:>value_width$}  {note}\n",
@@ -480,6 +411,103 @@ pub fn table(report: &EvalReport) -> String {
         ));
     }
     out
+}
+
+/// A table value: `n/a` when absent; small errors (m² of 1 cm steps) would print as 0.0000.
+fn show(v: Option<f64>) -> String {
+    match v {
+        None => "n/a".to_string(),
+        Some(v) if v != 0.0 && v.abs() < 1e-3 => format!("{v:.3e}"),
+        Some(v) => format!("{v:.4}"),
+    }
+}
+
+/// The table's rows: name, value, note.
+#[derive(Default)]
+struct Rows(Vec<(String, String, String)>);
+
+impl Rows {
+    fn add(&mut self, name: &str, value: Option<f64>, note: String) {
+        self.0.push((name.to_string(), show(value), note));
+    }
+}
+
+/// Captions, boxes and durations: the rows every checkpoint has.
+fn head_rows(report: &EvalReport, rows: &mut Rows) {
+    let cap = &report.captions;
+    let note = |n: u64, what: &str| format!("{n} {what}");
+    rows.add(
+        "caption token accuracy (teacher-forced)",
+        cap.token_accuracy_teacher_forced,
+        note(cap.tokens, "tokens"),
+    );
+    rows.add(
+        "caption exact match (teacher-forced)",
+        cap.exact_match_teacher_forced,
+        note(cap.prompts, "captions"),
+    );
+    rows.add(
+        "caption token accuracy (greedy)",
+        cap.token_accuracy_greedy,
+        note(cap.tokens, "tokens"),
+    );
+    rows.add(
+        "caption exact match (greedy)",
+        cap.exact_match_greedy,
+        note(cap.prompts, "captions"),
+    );
+    let sp = &report.spatial;
+    rows.add("spatial L1 (m)", sp.l1_m, note(sp.values, "values"));
+    rows.add("box centre L1 (m)", sp.center_l1_m, String::new());
+    rows.add("box 3D IoU", sp.iou_3d, note(sp.boxes, "boxes with a size"));
+    let tp = &report.temporal;
+    rows.add(
+        "duration L1 (s)",
+        tp.duration_l1_s,
+        note(tp.prompts, "prompts"),
+    );
+}
+
+fn action_rows(ac: &ActionMetrics, sampler_steps: usize, rows: &mut Rows) {
+    rows.add(
+        "flow-matching loss",
+        ac.flow_loss,
+        "normalised units".into(),
+    );
+    rows.add(
+        "action MSE (normalised)",
+        ac.mse_normalized,
+        format!("{} values, T = {sampler_steps}", ac.values),
+    );
+    for (d, name) in ac.dims.iter().enumerate() {
+        rows.add(
+            &format!("  MSE {name} (normalised)"),
+            ac.mse_normalized_per_dim[d],
+            format!("denormalised {}", show(ac.mse_per_dim[d])),
+        );
+    }
+}
+
+fn trajectory_rows(tr: &TrajectoryMetrics, rows: &mut Rows) {
+    rows.add(
+        "mean jerk (m/step³)",
+        tr.mean_jerk_m,
+        format!("recorded {}", show(tr.recorded_mean_jerk_m)),
+    );
+    rows.add(
+        "step-size spread (m)",
+        tr.step_spread_m,
+        format!("recorded {}", show(tr.recorded_step_spread_m)),
+    );
+    rows.add(
+        "mean step (m)",
+        tr.mean_step_m,
+        format!(
+            "recorded {}; {} chunks",
+            show(tr.recorded_mean_step_m),
+            tr.chunks
+        ),
+    );
 }
 
 /// The header of [`markdown_row`]'s table: the paper's ablation tables report success rate
