@@ -115,82 +115,41 @@ pub fn import(
     device: &Device,
 ) -> Result<(Imported, ImportReport), ConvertError> {
     let checkpoint = Checkpoint::open(checkpoint_path)?;
-    let published = || {
-        let path = find_config_json(checkpoint_path);
-        read_json(&path).map(|json| (json, path))
+    let sizes = Sizes {
+        model_config,
+        checkpoint: checkpoint_path,
     };
     let scope = scope(layout);
     Ok(match layout {
         Layout::PaliGemma => {
-            let config: PaliGemmaConfig = match model_config {
-                Some(path) => read_model_config(path)?,
-                None => {
-                    let (json, path) = published()?;
-                    PaliGemmaConfig::from_hf(&json, &path.display().to_string())?
-                }
-            };
+            let config: PaliGemmaConfig = sizes.read(PaliGemmaConfig::from_hf)?;
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::PaliGemma(Box::new(model)), report)
         }
         Layout::Pi05 => {
-            let config: Pi05Config = match model_config {
-                Some(path) => read_model_config(path)?,
-                None => {
-                    let (json, path) = published()?;
-                    pi05_from_lerobot(&json, &path)?
-                }
-            };
+            let config: Pi05Config = sizes.read_with(pi05_from_lerobot)?;
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Pi05(Box::new(model)), report)
         }
         Layout::Dinov2 | Layout::Vggt => {
-            let config: Dinov2Config = match (model_config, layout) {
-                (Some(path), _) => read_model_config(path)?,
-                (None, Layout::Dinov2) => {
-                    let (json, path) = published()?;
-                    Dinov2Config::from_hf(&json, &path.display().to_string())?
-                }
-                // VGGT's config names only the input size; its encoder is DINOv2-L/14 + 4 registers.
-                (None, _) => {
-                    let (json, path) = published()?;
-                    let size = json
-                        .get("img_size")
-                        .and_then(|v| v.as_u64())
-                        .ok_or_else(|| {
-                            config_error(&path, "field `img_size`: missing; expected an integer")
-                        })?;
-                    Dinov2Config {
-                        image_size: size as usize,
-                        ..Dinov2Config::vitl14_reg4_224()
-                    }
-                }
+            let config: Dinov2Config = match layout {
+                Layout::Dinov2 => sizes.read(Dinov2Config::from_hf)?,
+                _ => sizes.read_with(vggt_encoder)?,
             };
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Dinov2(Box::new(model)), report)
         }
         Layout::Gemma => {
-            let config: GemmaConfig = match model_config {
-                Some(path) => read_model_config(path)?,
-                None => {
-                    let (json, path) = published()?;
-                    GemmaConfig::from_hf(&json, &path.display().to_string())?
-                }
-            };
+            let config: GemmaConfig = sizes.read(GemmaConfig::from_hf)?;
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Gemma(Box::new(model)), report)
         }
         Layout::Siglip => {
-            let config: SiglipConfig = match model_config {
-                Some(path) => read_model_config(path)?,
-                None => {
-                    let (json, path) = published()?;
-                    SiglipConfig::from_hf(&json, &path.display().to_string())?
-                }
-            };
+            let config: SiglipConfig = sizes.read(SiglipConfig::from_hf)?;
             config.validate()?;
             let (model, report) = import_into(config.init(device), &checkpoint, layout, scope)?;
             (Imported::Siglip(Box::new(model)), report)
@@ -201,6 +160,49 @@ pub fn import(
                 "`native` checkpoints are already in our layout; nothing to convert",
             ));
         }
+    })
+}
+
+/// Where a model's sizes come from: `model_config` (our JSON schema) when given, else the
+/// checkpoint's published `config.json`.
+struct Sizes<'a> {
+    model_config: Option<&'a Path>,
+    checkpoint: &'a Path,
+}
+
+impl Sizes<'_> {
+    /// With a published config read by the model's own `from_hf(json, file name)`.
+    fn read<T: serde::de::DeserializeOwned>(
+        &self,
+        from_hf: fn(&serde_json::Value, &str) -> Result<T, ModelError>,
+    ) -> Result<T, ConvertError> {
+        self.read_with(|json, path| Ok(from_hf(json, &path.display().to_string())?))
+    }
+
+    /// With a published config read by `from_published(json, its path)`.
+    fn read_with<T: serde::de::DeserializeOwned>(
+        &self,
+        from_published: impl FnOnce(&serde_json::Value, &Path) -> Result<T, ConvertError>,
+    ) -> Result<T, ConvertError> {
+        match self.model_config {
+            Some(path) => read_model_config(path),
+            None => {
+                let path = find_config_json(self.checkpoint);
+                from_published(&read_json(&path)?, &path)
+            }
+        }
+    }
+}
+
+/// VGGT's config names only the input size; its encoder is DINOv2-L/14 + 4 registers.
+fn vggt_encoder(json: &serde_json::Value, path: &Path) -> Result<Dinov2Config, ConvertError> {
+    let size = json
+        .get("img_size")
+        .and_then(|v| v.as_u64())
+        .ok_or_else(|| config_error(path, "field `img_size`: missing; expected an integer"))?;
+    Ok(Dinov2Config {
+        image_size: size as usize,
+        ..Dinov2Config::vitl14_reg4_224()
     })
 }
 
@@ -271,55 +273,56 @@ impl Imported {
                 );
                 format!("logits {:?}", m.llm.logits(hidden).dims())
             }
-            Imported::Pi05(m) => {
-                let horizon = 4;
-                let image = m
-                    .vision_proj
-                    .forward(m.vision.forward(pixels(m.vision.config.image_size)));
-                let prefix_len = image.dims()[1];
-                let action_dim = m.action_io.action_in_proj.weight.dims()[0];
-                let noisy = Tensor::<3>::random(
-                    [batch, horizon, action_dim],
-                    Distribution::Normal(0.0, 1.0),
-                    device,
-                );
-                let suffix = m.action_io.action_in_proj.forward(noisy);
-                let cond = m.action_io.time_conditioning(&[0.5], device);
-                let seq = prefix_len + horizon;
-                let positions = |from: usize, len: usize| {
-                    Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device)
-                        .unsqueeze::<2>()
-                };
-                let visible = prefix_lm_visibility(batch, prefix_len, seq, device);
-                let out = joint_forward(
-                    vec![
-                        ExpertTokens {
-                            decoder: &m.llm,
-                            x: image,
-                            positions: positions(0, prefix_len),
-                            cond: None,
-                        },
-                        ExpertTokens {
-                            decoder: &m.expert,
-                            x: suffix,
-                            positions: positions(prefix_len, horizon),
-                            cond: Some(cond),
-                        },
-                    ],
-                    visible,
-                    None,
-                );
-                let velocity = m.action_io.action_out_proj.forward(out.hidden[1].clone());
-                format!(
-                    "prefix hidden {:?}, action velocity {:?}, cached layers {}",
-                    out.hidden[0].dims(),
-                    velocity.dims(),
-                    out.cache.layers.len()
-                )
-            }
+            Imported::Pi05(m) => pi05_forward(m, pixels(m.vision.config.image_size), device),
         };
         (described, start.elapsed().as_secs_f64() * 1e3)
     }
+}
+
+/// π0.5's forward on one image and a noisy 4-step chunk: the VLM prefix and the action expert
+/// attending jointly, as at inference.
+fn pi05_forward(m: &Pi05, pixels: Tensor<4>, device: &Device) -> String {
+    let horizon = 4;
+    let image = m.vision_proj.forward(m.vision.forward(pixels));
+    let prefix_len = image.dims()[1];
+    let action_dim = m.action_io.action_in_proj.weight.dims()[0];
+    let noisy = Tensor::<3>::random(
+        [1, horizon, action_dim],
+        Distribution::Normal(0.0, 1.0),
+        device,
+    );
+    let suffix = m.action_io.action_in_proj.forward(noisy);
+    let cond = m.action_io.time_conditioning(&[0.5], device);
+    let seq = prefix_len + horizon;
+    let positions = |from: usize, len: usize| {
+        Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device).unsqueeze::<2>()
+    };
+    let visible = prefix_lm_visibility(1, prefix_len, seq, device);
+    let out = joint_forward(
+        vec![
+            ExpertTokens {
+                decoder: &m.llm,
+                x: image,
+                positions: positions(0, prefix_len),
+                cond: None,
+            },
+            ExpertTokens {
+                decoder: &m.expert,
+                x: suffix,
+                positions: positions(prefix_len, horizon),
+                cond: Some(cond),
+            },
+        ],
+        visible,
+        None,
+    );
+    let velocity = m.action_io.action_out_proj.forward(out.hidden[1].clone());
+    format!(
+        "prefix hidden {:?}, action velocity {:?}, cached layers {}",
+        out.hidden[0].dims(),
+        velocity.dims(),
+        out.cache.layers.len()
+    )
 }
 
 /// π0.5's attention pattern: prefix tokens see the whole prefix, suffix tokens see everything.

@@ -129,47 +129,16 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     let run_dir = loaded.run_dir(options.run_dir.as_deref());
     let config_toml = loaded.resolved_toml();
 
-    if options.resume.is_some() && options.init_from.is_some() {
-        return Err(TrainError::ResumeAndInitFrom);
-    }
-    if options.restart && options.resume.is_some() {
-        return Err(TrainError::RestartAndResume);
-    }
-    let resumed = match &options.resume {
-        None => {
-            run_folder::claim_fresh(&run_dir, options.restart)?;
-            None
-        }
-        Some(from) => {
-            let dir = match from {
-                ResumeFrom::Latest => run_folder::resume_point(&run_dir)?,
-                ResumeFrom::Dir(dir) => dir.clone(),
-            };
-            let state = checkpoint::read_state(&dir)?;
-            check_resumable(&dir, &state, stage, config, &model_config, &config_toml)?;
-            Some((dir, state))
-        }
-    };
-
-    // Built from the seed, then pretrained weights or the previous stage, then LoRA; a resumed
-    // run then overwrites every parameter with its checkpoint.
-    device.seed(config.seed);
-    let mut model = model_config.init(device);
-    if resumed.is_none() {
-        for (i, p) in config.init.pretrained.iter().enumerate() {
-            model = import_pretrained(model, &loaded, i, &p.layout, &p.path)?;
-        }
-        if let Some(dir) = &options.init_from {
-            model = init_from(dir, &model_config, device)?;
-        }
-    }
-    if let Some(lora) = &config.lora {
-        model = apply_lora(model, lora)?;
-    }
-    if let Some((dir, _)) = &resumed {
-        model = load_native(model, &dir.join(checkpoint::MODEL))?;
-    }
-    materialize(&model);
+    let resumed = claim(
+        options,
+        &run_dir,
+        stage,
+        config,
+        &model_config,
+        &config_toml,
+    )?;
+    let resumed_dir = resumed.as_ref().map(|(dir, _)| dir.as_path());
+    let model = build_model(options, &loaded, &model_config, resumed_dir, device)?;
 
     let norm_stats = match &resumed {
         Some((dir, _)) => parse_norm_stats(
@@ -178,35 +147,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         )?,
         None => compute_norm_stats(config)?,
     };
-    let action_stats = norm_stats.norm_stats.get("actions").cloned();
-    if phases.iter().any(|p| p.loss.flow > 0.0) && action_stats.is_none() {
-        return Err(loaded
-            .field_error(
-                &FieldPath::parse("data.sources"),
-                "the flow-matching loss needs action statistics, and no source has actions",
-            )
-            .into());
-    }
-    let tokenizer = TextTokenizer::open(&config.data.tokenizer)?;
-    let vocab = model_config.llm.vocab_size.unwrap_or(0);
-    if tokenizer.vocab_size() > vocab {
-        return Err(loaded
-            .field_error(
-                &FieldPath::parse("data.tokenizer"),
-                format!(
-                    "{} has {} tokens but the model's vocabulary has {vocab} rows",
-                    config.data.tokenizer.display(),
-                    tokenizer.vocab_size()
-                ),
-            )
-            .into());
-    }
-    let builder = BatchBuilder {
-        config: model_config.clone(),
-        tokenizer,
-        action_stats,
-        normalization: config.data.normalization,
-    };
+    let builder = batch_builder(&loaded, &phases, &model_config, &norm_stats)?;
 
     let mut optim = AdamW::new(&config.optim);
     let (mut step, mut cursor, mut skipped) = (0, Cursor::default(), 0);
@@ -237,6 +178,106 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         loaded,
     };
     Ok((setup, model))
+}
+
+/// Claims the run folder for a new run, or finds and checks the checkpoint a resume continues
+/// from (its folder and state).
+fn claim(
+    options: &TrainOptions,
+    run_dir: &Path,
+    stage: StageNumber,
+    config: &TrainConfig,
+    model_config: &StPiConfig,
+    config_toml: &str,
+) -> Result<Option<(PathBuf, TrainerState)>, TrainError> {
+    if options.resume.is_some() && options.init_from.is_some() {
+        return Err(TrainError::ResumeAndInitFrom);
+    }
+    if options.restart && options.resume.is_some() {
+        return Err(TrainError::RestartAndResume);
+    }
+    let Some(from) = &options.resume else {
+        run_folder::claim_fresh(run_dir, options.restart)?;
+        return Ok(None);
+    };
+    let dir = match from {
+        ResumeFrom::Latest => run_folder::resume_point(run_dir)?,
+        ResumeFrom::Dir(dir) => dir.clone(),
+    };
+    let state = checkpoint::read_state(&dir)?;
+    check_resumable(&dir, &state, stage, config, model_config, config_toml)?;
+    Ok(Some((dir, state)))
+}
+
+/// The model, built from the seed, then pretrained weights or the previous stage, then LoRA;
+/// a resumed run (`resumed`: its checkpoint) then overwrites every parameter with its
+/// checkpoint's.
+fn build_model(
+    options: &TrainOptions,
+    loaded: &LoadedConfig,
+    model_config: &StPiConfig,
+    resumed: Option<&Path>,
+    device: &Device,
+) -> Result<StPi, TrainError> {
+    let config = &loaded.config;
+    device.seed(config.seed);
+    let mut model = model_config.init(device);
+    if resumed.is_none() {
+        for (i, p) in config.init.pretrained.iter().enumerate() {
+            model = import_pretrained(model, loaded, i, &p.layout, &p.path)?;
+        }
+        if let Some(dir) = &options.init_from {
+            model = init_from(dir, model_config, device)?;
+        }
+    }
+    if let Some(lora) = &config.lora {
+        model = apply_lora(model, lora)?;
+    }
+    if let Some(dir) = resumed {
+        model = load_native(model, &dir.join(checkpoint::MODEL))?;
+    }
+    materialize(&model);
+    Ok(model)
+}
+
+/// Loader batches → tensors with the run's tokenizer and action statistics, both checked: the
+/// statistics exist where a phase trains the flow loss, the tokenizer fits the vocabulary.
+fn batch_builder(
+    loaded: &LoadedConfig,
+    phases: &[Phase],
+    model_config: &StPiConfig,
+    norm_stats: &NormStats,
+) -> Result<BatchBuilder, TrainError> {
+    let config = &loaded.config;
+    let action_stats = norm_stats.norm_stats.get("actions").cloned();
+    if phases.iter().any(|p| p.loss.flow > 0.0) && action_stats.is_none() {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.sources"),
+                "the flow-matching loss needs action statistics, and no source has actions",
+            )
+            .into());
+    }
+    let tokenizer = TextTokenizer::open(&config.data.tokenizer)?;
+    let vocab = model_config.llm.vocab_size.unwrap_or(0);
+    if tokenizer.vocab_size() > vocab {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.tokenizer"),
+                format!(
+                    "{} has {} tokens but the model's vocabulary has {vocab} rows",
+                    config.data.tokenizer.display(),
+                    tokenizer.vocab_size()
+                ),
+            )
+            .into());
+    }
+    Ok(BatchBuilder {
+        config: model_config.clone(),
+        tokenizer,
+        action_stats,
+        normalization: config.data.normalization,
+    })
 }
 
 /// Initialises every lazy parameter now, in module order. Left lazy, a parameter would draw its
