@@ -63,3 +63,42 @@ pub fn message(error: &TrainError, tool: Tool) -> String {
         _ => error.to_string(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::PathBuf;
+
+    use stpi_train::error::LastGood;
+
+    use super::*;
+
+    #[test]
+    fn each_binary_names_its_own_flag() {
+        let damaged = TrainError::Checkpoint(CheckpointError::Damaged {
+            path: PathBuf::from("run/checkpoints/step-00000004/model.safetensors"),
+            message: "checksum mismatch".into(),
+        });
+        assert!(message(&damaged, Tool::Train).ends_with("with --resume <dir>"));
+        assert!(message(&damaged, Tool::Policy).ends_with("to --checkpoint"));
+        let nonfinite = TrainError::NonFinite {
+            step: 3,
+            what: "loss".into(),
+            last_good: LastGood(None),
+        };
+        assert_eq!(
+            message(&nonfinite, Tool::Train),
+            "step 3: non-finite loss; stopping (no checkpoint was saved yet). Lower the learning \
+             rate or check the data with `stpi-data check`; or pass --skip-nonfinite to skip \
+             such batches"
+        );
+        let zero = TrainError::Zero {
+            option: "batch_size",
+        };
+        assert_eq!(
+            message(&zero, Tool::Policy),
+            "--batch-size must be at least 1"
+        );
+        // The library's own message names no flag.
+        assert_eq!(zero.to_string(), "batch_size must be at least 1");
+    }
+}

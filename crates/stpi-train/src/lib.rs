@@ -1,7 +1,9 @@
 //! The ST-π trainer and the use of what it trains. This crate owns a run from config to final
-//! checkpoint and a trained checkpoint put to work; it holds no argument parsing, device choice
-//! or allocator (those are the binaries', in `stpi-cli`), and its errors ([`error`]) name the
-//! file, field and value at fault, never a command-line flag.
+//! checkpoint and a trained checkpoint put to work. It builds on stpi-model, stpi-losses,
+//! stpi-data and stpi-kernels and must not depend on stpi-cli: it holds no argument parsing,
+//! device choice or allocator (those are the binaries'), takes its options as typed values
+//! (a stage is a [`config::StageNumber`]), and its errors ([`error`]) name the file, field and
+//! value at fault, never a command-line flag.
 //!
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
