@@ -77,10 +77,7 @@ mod stage_text {
 pub enum CheckpointError {
     #[error("{}: {message}", path.display())]
     Io { path: PathBuf, message: String },
-    #[error(
-        "{}: checkpoint is damaged: {message}",
-        path.display()
-    )]
+    #[error("{}: checkpoint is damaged: {message}", path.display())]
     Damaged { path: PathBuf, message: String },
     /// `latest` is missing, empty, not a step name, or names a folder that does not exist.
     #[error("{} {why}, so it names no checkpoint to resume from", path.display())]
