@@ -1,4 +1,9 @@
-//! The ST-π trainer and its tools.
+//! The ST-π trainer and the use of what it trains. This crate owns a run from config to final
+//! checkpoint and a trained checkpoint put to work. It builds on stpi-model, stpi-losses,
+//! stpi-data and stpi-kernels and must not depend on stpi-cli: it holds no argument parsing,
+//! device choice or allocator (those are the binaries'), takes its options as typed values
+//! (a stage is a [`stage::StageNumber`]), and its errors ([`error`]) name the file, field and
+//! value at fault, never a command-line flag.
 //!
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
@@ -11,20 +16,13 @@
 //! - the step: [`step`] (one optimizer step, the trainer's and the benchmark's), [`skip`] (what
 //!   follows a non-finite step), [`retention`] (when a run saves, which checkpoints it keeps);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
-//!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
-//!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
-//! - the tools: [`device`] (`--device`), [`convert`] (weight import), [`bench`];
-//! - [`allocator`]: mimalloc, which every binary and test of this crate allocates through.
+//!   decoding, action denormalisation), with [`policy::rollout`] (the rolling-horizon
+//!   execution of `stpi-infer`) and [`policy::metrics`] (the dataset metrics of `stpi-eval`).
 
-pub mod allocator;
 pub mod batch;
-pub mod bench;
 pub mod checkpoint;
 pub mod config;
-pub mod convert;
-pub mod device;
-pub mod eval;
-pub mod infer;
+pub mod error;
 pub mod memory;
 pub mod metrics;
 pub mod objective;

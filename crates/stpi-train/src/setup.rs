@@ -20,10 +20,11 @@ use stpi_model::stpi::{StPi, StPiConfig};
 use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, TrainConfig, model_config};
+use crate::error::TrainError;
 use crate::optimizer::AdamW;
 use crate::run_folder;
 use crate::stage::StageNumber;
-use crate::train::{ResumeFrom, TrainError, TrainOptions, refused};
+use crate::train::{ResumeFrom, TrainOptions};
 use crate::trained::{Trained, load_native};
 
 /// A run ready for its next step.
@@ -103,58 +104,23 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     let loaded = LoadedConfig::load(&options.config)?;
     loaded.validate()?;
     loaded.check_inputs()?;
-    let stage = loaded.stage(options.stage.as_deref())?;
+    let stage = loaded.stage(options.stage)?;
     let phases = loaded.phases(stage)?;
     let model_config = loaded.model()?;
     let config = &loaded.config;
     let run_dir = loaded.run_dir(options.run_dir.as_deref());
     let config_toml = loaded.resolved_toml();
 
-    if options.resume.is_some() && options.init_from.is_some() {
-        return Err(refused(
-            "--resume continues this run and --init-from starts it from another; give one",
-        ));
-    }
-    if options.restart && options.resume.is_some() {
-        return Err(refused(
-            "--restart starts the run over and --resume continues it; give one",
-        ));
-    }
-    let resumed = match &options.resume {
-        None => {
-            run_folder::claim_fresh(&run_dir, options.restart)?;
-            None
-        }
-        Some(from) => {
-            let dir = match from {
-                ResumeFrom::Latest => run_folder::resume_point(&run_dir)?,
-                ResumeFrom::Dir(dir) => dir.clone(),
-            };
-            let state = checkpoint::read_state(&dir)?;
-            check_resumable(&dir, &state, config, &model_config, &config_toml)?;
-            Some((dir, state))
-        }
-    };
-
-    // Built from the seed, then pretrained weights or the previous stage, then LoRA; a resumed
-    // run then overwrites every parameter with its checkpoint.
-    device.seed(config.seed);
-    let mut model = model_config.init(device);
-    if resumed.is_none() {
-        for (i, p) in config.init.pretrained.iter().enumerate() {
-            model = import_pretrained(model, &loaded, i, &p.layout, &p.path)?;
-        }
-        if let Some(dir) = &options.init_from {
-            model = init_from(dir, &model_config, device)?;
-        }
-    }
-    if let Some(lora) = &config.lora {
-        model = apply_lora(model, lora)?;
-    }
-    if let Some((dir, _)) = &resumed {
-        model = load_native(model, &dir.join(checkpoint::MODEL))?;
-    }
-    materialize(&model);
+    let resumed = claim(
+        options,
+        &run_dir,
+        stage,
+        config,
+        &model_config,
+        &config_toml,
+    )?;
+    let resumed_dir = resumed.as_ref().map(|(dir, _)| dir.as_path());
+    let model = build_model(options, &loaded, &model_config, resumed_dir, device)?;
 
     let norm_stats = match &resumed {
         Some((dir, _)) => parse_norm_stats(
@@ -163,43 +129,12 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         )?,
         None => compute_norm_stats(config)?,
     };
-    let action_stats = norm_stats.norm_stats.get("actions").cloned();
-    if phases.iter().any(|p| p.loss.flow > 0.0) && action_stats.is_none() {
-        return Err(loaded
-            .field_error(
-                &FieldPath::parse("data.sources"),
-                "the flow-matching loss needs action statistics, and no source has actions",
-            )
-            .into());
-    }
-    let tokenizer_path = loaded.tokenizer()?;
-    let tokenizer = TextTokenizer::open(tokenizer_path)?;
-    let vocab = model_config.llm.vocab_size.unwrap_or(0);
-    if tokenizer.vocab_size() > vocab {
-        return Err(loaded
-            .field_error(
-                &FieldPath::parse("data.tokenizer"),
-                format!(
-                    "{} has {} tokens but the model's vocabulary has {vocab} rows",
-                    tokenizer_path.display(),
-                    tokenizer.vocab_size()
-                ),
-            )
-            .into());
-    }
-    let builder = BatchBuilder {
-        config: model_config.clone(),
-        tokenizer,
-        action_stats,
-        normalization: config.data.normalization,
-    };
+    let builder = batch_builder(&loaded, &phases, &model_config, &norm_stats)?;
 
     let mut optim = AdamW::new(&config.optim);
     let (mut step, mut cursor, mut skipped) = (0, Cursor::default(), 0);
     if let Some((dir, state)) = &resumed {
-        optim
-            .load(&dir.join(checkpoint::OPTIMIZER))
-            .map_err(|e| refused(e.to_string()))?;
+        optim.load(&dir.join(checkpoint::OPTIMIZER))?;
         (step, cursor, skipped) = (state.step, state.cursor, state.skipped_nonfinite);
     }
     std::fs::create_dir_all(&run_dir).map_err(|e| TrainError::Io {
@@ -227,6 +162,107 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     Ok((setup, model))
 }
 
+/// Claims the run folder for a new run, or finds and checks the checkpoint a resume continues
+/// from (its folder and state).
+fn claim(
+    options: &TrainOptions,
+    run_dir: &Path,
+    stage: StageNumber,
+    config: &TrainConfig,
+    model_config: &StPiConfig,
+    config_toml: &str,
+) -> Result<Option<(PathBuf, TrainerState)>, TrainError> {
+    if options.resume.is_some() && options.init_from.is_some() {
+        return Err(TrainError::ResumeAndInitFrom);
+    }
+    if options.restart && options.resume.is_some() {
+        return Err(TrainError::RestartAndResume);
+    }
+    let Some(from) = &options.resume else {
+        run_folder::claim_fresh(run_dir, options.restart)?;
+        return Ok(None);
+    };
+    let dir = match from {
+        ResumeFrom::Latest => run_folder::resume_point(run_dir)?,
+        ResumeFrom::Dir(dir) => dir.clone(),
+    };
+    let state = checkpoint::read_state(&dir)?;
+    check_resumable(&dir, &state, stage, config, model_config, config_toml)?;
+    Ok(Some((dir, state)))
+}
+
+/// The model, built from the seed, then pretrained weights or the previous stage, then LoRA;
+/// a resumed run (`resumed`: its checkpoint) then overwrites every parameter with its
+/// checkpoint's.
+fn build_model(
+    options: &TrainOptions,
+    loaded: &LoadedConfig,
+    model_config: &StPiConfig,
+    resumed: Option<&Path>,
+    device: &Device,
+) -> Result<StPi, TrainError> {
+    let config = &loaded.config;
+    device.seed(config.seed);
+    let mut model = model_config.init(device);
+    if resumed.is_none() {
+        for (i, p) in config.init.pretrained.iter().enumerate() {
+            model = import_pretrained(model, loaded, i, &p.layout, &p.path)?;
+        }
+        if let Some(dir) = &options.init_from {
+            model = init_from(dir, model_config, device)?;
+        }
+    }
+    if let Some(lora) = &config.lora {
+        model = apply_lora(model, lora)?;
+    }
+    if let Some(dir) = resumed {
+        model = load_native(model, &dir.join(checkpoint::MODEL))?;
+    }
+    materialize(&model);
+    Ok(model)
+}
+
+/// Loader batches → tensors with the run's tokenizer and action statistics, both checked: the
+/// statistics exist where a phase trains the flow loss, the tokenizer fits the vocabulary.
+fn batch_builder(
+    loaded: &LoadedConfig,
+    phases: &[Phase],
+    model_config: &StPiConfig,
+    norm_stats: &NormStats,
+) -> Result<BatchBuilder, TrainError> {
+    let config = &loaded.config;
+    let action_stats = norm_stats.norm_stats.get("actions").cloned();
+    if phases.iter().any(|p| p.loss.flow > 0.0) && action_stats.is_none() {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.sources"),
+                "the flow-matching loss needs action statistics, and no source has actions",
+            )
+            .into());
+    }
+    let tokenizer_path = loaded.tokenizer()?;
+    let tokenizer = TextTokenizer::open(tokenizer_path)?;
+    let vocab = model_config.llm.vocab_size.unwrap_or(0);
+    if tokenizer.vocab_size() > vocab {
+        return Err(loaded
+            .field_error(
+                &FieldPath::parse("data.tokenizer"),
+                format!(
+                    "{} has {} tokens but the model's vocabulary has {vocab} rows",
+                    tokenizer_path.display(),
+                    tokenizer.vocab_size()
+                ),
+            )
+            .into());
+    }
+    Ok(BatchBuilder {
+        config: model_config.clone(),
+        tokenizer,
+        action_stats,
+        normalization: config.data.normalization,
+    })
+}
+
 /// Initialises every lazy parameter now, in module order. Left lazy, a parameter would draw its
 /// initial value when first used, so a copy made for another device before that use (a data-
 /// parallel replica) would draw a different value than the original.
@@ -244,26 +280,22 @@ fn materialize(model: &StPi) {
 fn check_resumable(
     dir: &Path,
     state: &TrainerState,
+    stage: StageNumber,
     config: &TrainConfig,
     model: &StPiConfig,
     config_toml: &str,
 ) -> Result<(), TrainError> {
-    if state.stage != config.stage {
-        return Err(refused(format!(
-            "{} is a stage {} checkpoint and this config is for stage {}: --resume continues \
-             the same run; start a new stage from it with --init-from",
-            dir.display(),
-            state.stage,
-            config.stage
-        )));
+    if state.stage != stage {
+        return Err(TrainError::ResumeStage {
+            checkpoint: dir.to_path_buf(),
+            saved: state.stage,
+            config: stage,
+        });
     }
     let saved_text = checkpoint::read_text(dir, checkpoint::CONFIG)?;
-    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| {
-        refused(format!(
-            "{}: {}",
-            dir.join(checkpoint::CONFIG).display(),
-            e.message()
-        ))
+    let saved: TrainConfig = toml::from_str(&saved_text).map_err(|e| TrainError::Io {
+        path: dir.join(checkpoint::CONFIG),
+        message: e.message().to_string(),
     })?;
     let shape = |m: &StPiConfig, lora: &Option<LoraConfig>| {
         let mut t = toml::Table::try_from(m).expect("configs serialise");
@@ -280,12 +312,10 @@ fn check_resumable(
         &shape(model, &config.lora),
     );
     if !differences.is_empty() {
-        return Err(refused(format!(
-            "refusing to resume {}: the config changes the model's shape ({}); resume with the \
-             config the run started with, or start a new run with --init-from",
-            dir.display(),
-            differences.join(", ")
-        )));
+        return Err(TrainError::ResumeShape {
+            checkpoint: dir.to_path_buf(),
+            differences,
+        });
     }
     if checkpoint::sha256_hex(config_toml.as_bytes()) != state.config_sha256 {
         let now: toml::Value = toml::from_str(config_toml).expect("written by us");
@@ -335,11 +365,10 @@ fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, T
     let trained = Trained::load(dir, device)?;
     if &trained.model_config != config {
         let to_value = |m: &StPiConfig| toml::Value::try_from(m).expect("configs serialise");
-        return Err(refused(format!(
-            "--init-from {}: its model differs from this config's ({})",
-            trained.dir.display(),
-            diff(&to_value(&trained.model_config), &to_value(config)).join(", ")
-        )));
+        return Err(TrainError::InitShape {
+            checkpoint: trained.dir,
+            differences: diff(&to_value(&trained.model_config), &to_value(config)),
+        });
     }
     println!("initialised from {}", trained.dir.display());
     Ok(trained.model)

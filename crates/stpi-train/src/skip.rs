@@ -83,43 +83,6 @@ impl SkipPolicy {
     }
 }
 
-impl Halt {
-    /// What to change before running again.
-    pub fn advice(&self) -> &'static str {
-        match self {
-            Halt::Diverged { .. } => {
-                "Lower the learning rate (optim.lr, optim.group_lr) or the loss weights"
-            }
-            Halt::NonFinite { .. } => {
-                "Lower the learning rate, check the data with `stpi-data check`, or pass \
-                 --skip-nonfinite to skip such batches"
-            }
-            Halt::PastLimit { .. } => {
-                "Lower the learning rate or check the data with `stpi-data check`"
-            }
-        }
-    }
-}
-
-impl std::fmt::Display for Halt {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Halt::Diverged { path } => {
-                write!(
-                    f,
-                    "the update left `{path}` non-finite; stopping without saving it"
-                )
-            }
-            Halt::NonFinite { what } => write!(f, "non-finite {what}; stopping"),
-            Halt::PastLimit { what, limit } => write!(
-                f,
-                "non-finite {what}; {limit}, so the run has diverged rather than met a bad \
-                 batch; stopping"
-            ),
-        }
-    }
-}
-
 impl std::fmt::Display for Limit {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
@@ -182,12 +145,13 @@ mod tests {
         ));
         let mut p = policy(1, Some(100), 0);
         p.after(&skipped()).unwrap();
-        let e = p.after(&skipped()).unwrap_err();
+        let Err(Halt::PastLimit { what, limit }) = p.after(&skipped()) else {
+            panic!("the second skip in a row is past max_consecutive = 1");
+        };
+        assert_eq!(what, "gradient norm inf");
         assert_eq!(
-            e.to_string(),
-            "non-finite gradient norm inf; 2 steps in a row were non-finite \
-             (skip_nonfinite.max_consecutive = 1), so the run has diverged rather than met a bad \
-             batch; stopping"
+            limit.to_string(),
+            "2 steps in a row were non-finite (skip_nonfinite.max_consecutive = 1)"
         );
     }
 

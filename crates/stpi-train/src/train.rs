@@ -14,7 +14,8 @@ use stpi_model::import::save_safetensors;
 use stpi_model::stpi::StPi;
 
 use crate::checkpoint::{self, CheckpointError, Contents, TrainerState};
-use crate::config::{ConfigError, Phase, TrainConfig};
+use crate::config::{Phase, TrainConfig};
+use crate::error::{LastGood, TrainError};
 use crate::metrics::Logger;
 use crate::replicas::Replicas;
 use crate::retention::Retention;
@@ -22,7 +23,8 @@ use crate::schedule::Schedule;
 use crate::setup::{Setup, setup};
 use crate::signals::{StopRequest, StopSignal};
 use crate::skip::{Halt, SkipPolicy};
-use crate::step::{Step, StepError, Unwatched, train_step};
+use crate::stage::StageNumber;
+use crate::step::{Step, Unwatched, train_step};
 use crate::table::group_table;
 
 #[derive(Clone, Debug)]
@@ -34,7 +36,7 @@ pub enum ResumeFrom {
 
 pub struct TrainOptions {
     pub config: PathBuf,
-    pub stage: Option<String>,
+    pub stage: Option<StageNumber>,
     pub run_dir: Option<PathBuf>,
     pub resume: Option<ResumeFrom>,
     pub init_from: Option<PathBuf>,
@@ -56,35 +58,6 @@ pub enum Outcome {
     Stopped(PathBuf),
     /// Ctrl-C or SIGTERM: saved, not finished.
     Interrupted { dir: PathBuf, signal: StopSignal },
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    #[error(transparent)]
-    Data(#[from] stpi_data::DataError),
-    #[error(transparent)]
-    Model(#[from] stpi_model::ModelError),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Step(#[from] StepError),
-    /// 1-based `step`; `last_good` says which checkpoint the run can go back to.
-    #[error("step {step}: {halt} ({last_good}). {}", halt.advice())]
-    Halted {
-        step: u64,
-        halt: Halt,
-        last_good: String,
-    },
-    #[error("{0}")]
-    Refused(String),
-    #[error("{}: {message}", path.display())]
-    Io { path: PathBuf, message: String },
-}
-
-pub(crate) fn refused(message: impl Into<String>) -> TrainError {
-    TrainError::Refused(message.into())
 }
 
 /// Runs (or continues) one stage. `stop` is raised by Ctrl-C or SIGTERM
@@ -232,19 +205,31 @@ fn stops_early(
 
 /// The run stops after its step `run.step + 1`.
 fn halted(run: &Setup, halt: Halt) -> TrainError {
-    TrainError::Halted {
-        step: run.step + 1,
-        halt,
-        last_good: last_good(&run.run_dir),
+    let (step, last_good) = (run.step + 1, last_good(&run.run_dir));
+    match halt {
+        Halt::Diverged { path } => TrainError::Diverged {
+            step,
+            parameter: path,
+            last_good,
+        },
+        Halt::NonFinite { what } => TrainError::NonFinite {
+            step,
+            what,
+            last_good,
+        },
+        Halt::PastLimit { what, limit } => TrainError::SkipLimit {
+            step,
+            what,
+            limit: limit.to_string(),
+            last_good,
+        },
     }
 }
 
 /// The checkpoint a failed run can go back to, for its message. Every checkpoint is good: a
 /// run saves only after a step whose update stayed finite, or one that changed nothing.
-fn last_good(run_dir: &Path) -> String {
-    checkpoint::latest(run_dir)
-        .map(|d| format!("the last good checkpoint is {}", d.display()))
-        .unwrap_or_else(|_| "no checkpoint was saved yet".into())
+fn last_good(run_dir: &Path) -> LastGood {
+    LastGood(checkpoint::latest(run_dir).ok())
 }
 
 /// Freezes by the phase's groups; returns the model and the table to print.
@@ -308,7 +293,7 @@ fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, Chec
     let phase = phase_at(&run.phases, run.step.min(total.saturating_sub(1)));
     let trainer = TrainerState {
         format: checkpoint::FORMAT,
-        stage: run.stage.to_string(),
+        stage: run.stage,
         phase,
         recipe: run.phases[phase].recipe.code().into(),
         step: run.step,

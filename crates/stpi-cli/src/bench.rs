@@ -17,15 +17,15 @@ use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
 use stpi_model::siglip::SiglipConfig;
-use stpi_model::stpi::{Observations, SampleShape, StPi, StPiConfig, TextInputs};
+use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
+use stpi_model::synthetic::synthetic_inputs;
 use stpi_model::time_encoder::TimeEncoderConfig;
-
-use crate::batch::{ModelBatch, Targets};
-use crate::config::OptimConfig;
-use crate::optimizer::AdamW;
-use crate::policy::decode_greedy;
-use crate::replicas::Replicas;
-use crate::step::{Part, Step, Watch, train_step};
+use stpi_train::batch::{ModelBatch, Targets};
+use stpi_train::config::OptimConfig;
+use stpi_train::optimizer::AdamW;
+use stpi_train::policy::decode_greedy;
+use stpi_train::replicas::Replicas;
+use stpi_train::step::{Part, Step, Watch, train_step};
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
 #[derive(Clone, Debug, Serialize)]
@@ -388,52 +388,6 @@ fn ms(start: Instant) -> f64 {
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
-}
-
-/// Inputs of the right shapes for `config`: uniform pixels, timestamps 0.5 s apart, every slot
-/// valid, ids in 2..52 (clear of PAD 0 and EOS 1).
-pub fn synthetic_inputs(
-    config: &StPiConfig,
-    batch: usize,
-    device: &Device,
-) -> (Observations, TextInputs) {
-    let s = &config.shape;
-    let frames = config.observation.frames(s.frames);
-    let size = config.vision.image_size;
-    let pixels = || {
-        Tensor::<5>::random(
-            [batch, frames * s.views, 3, size, size],
-            Distribution::Uniform(-1.0, 1.0),
-            device,
-        )
-    };
-    let times: Vec<f32> = (0..batch * frames)
-        .map(|i| -0.5 * (frames - 1 - i % frames) as f32)
-        .collect();
-    let caption = batch * s.prompts * s.caption_tokens;
-    let ids = |n: usize| -> Vec<i64> { (0..n as i64).map(|i| 2 + (i * 7) % 50).collect() };
-    (
-        Observations {
-            siglip_pixels: pixels(),
-            dino_pixels: pixels(),
-            timestamps: Tensor::from_data(TensorData::new(times, [batch, frames]), device),
-        },
-        TextInputs {
-            instruction_ids: Tensor::from_data(
-                TensorData::new(
-                    ids(batch * s.instruction_tokens),
-                    [batch, s.instruction_tokens],
-                ),
-                device,
-            ),
-            caption_ids: Tensor::from_data(
-                TensorData::new(ids(caption), [batch, s.prompts, s.caption_tokens]),
-                device,
-            ),
-            prefix_valid: vec![true; batch * config.layout().prefix_len()],
-            caption_valid: vec![true; caption],
-        },
-    )
 }
 
 /// Median milliseconds of each part of one re-plan.

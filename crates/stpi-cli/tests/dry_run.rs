@@ -134,7 +134,7 @@ fn bad_configs_name_the_file_line_and_field() {
         "--dry-run",
     ]);
     assert!(
-        !ok && text.contains("stage1.toml:3") && text.contains("--stage asks for 3"),
+        !ok && text.contains("stage1.toml:3") && text.contains("but stage 3 was asked for"),
         "{text}"
     );
     // Out-of-range numbers.
