@@ -279,6 +279,10 @@ fn infer_plans_samples_and_plots_an_episode() {
 }
 
 #[test]
+#[expect(
+    clippy::too_many_lines,
+    reason = "one range check per reported metric, listed where a reader looks for them"
+)]
 fn eval_reports_every_metric_in_range() {
     let run = trained_run();
     let out = scratch("eval");
@@ -415,6 +419,10 @@ fn bench_times_a_replan_of_the_checkpoint() {
 }
 
 #[test]
+#[expect(
+    clippy::too_many_lines,
+    reason = "each damaged file of a checkpoint in turn, with the message it must produce"
+)]
 fn damaged_checkpoints_and_bad_norm_stats_are_refused_naming_the_file() {
     let dir = checkpoint_copy("damaged");
     let bytes = std::fs::read(dir.join(checkpoint::MODEL)).unwrap();

@@ -111,6 +111,10 @@ fn changed(a: &Path, b: &Path, keep: impl Fn(Group) -> bool) -> (usize, usize) {
 }
 
 #[test]
+#[expect(
+    clippy::too_many_lines,
+    reason = "one scenario end to end: three chained stages, each checked as it finishes"
+)]
 fn the_three_smoke_stages_chain_and_freezing_holds() {
     let dir = scratch("chain");
     let (s1, s2, s3) = (dir.join("s1"), dir.join("s2"), dir.join("s3"));

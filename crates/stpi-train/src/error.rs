@@ -126,7 +126,8 @@ pub enum TrainError {
     CheckpointInput {
         config: PathBuf,
         field: String,
-        source: stpi_data::DataError,
+        /// Boxed: a data error is large, and every `Result` of the trainer would carry its size.
+        source: Box<stpi_data::DataError>,
     },
     /// The checkpoint's config names no tokenizer, so captions cannot be decoded.
     #[error("{}: no data.tokenizer", config.display())]

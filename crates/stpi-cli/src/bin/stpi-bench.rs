@@ -122,7 +122,7 @@ fn main() {
 }
 
 fn run(cli: Cli, device: Device) {
-    match cli.command {
+    let measured = match cli.command {
         Command::Gemma {
             width,
             depth,
@@ -145,54 +145,17 @@ fn run(cli: Cli, device: Device) {
                 seq,
                 batch,
             };
-            if let Err(e) = case.config().validate() {
-                eprintln!("error: {e}");
-                std::process::exit(2);
-            }
-            if iters == 0 || seq == 0 || batch == 0 {
-                eprintln!("error: --iters, --seq and --batch must be at least 1");
-                std::process::exit(2);
-            }
-            let timing = gemma_forward_backward(&case, &device, warmup, iters);
-            let report = serde_json::json!({
-                "impl": "stpi-burn",
-                "device": format!("{:?}", cli.device),
-                "threads": std::env::var("RAYON_NUM_THREADS").ok(),
-                "config": case,
-                "step_ms_median": timing.step_ms_median,
-                "step_ms_min": timing.step_ms_min,
-                "tokens_per_s": timing.tokens_per_s,
-                "peak_rss_mb": timing.peak_rss_mb,
-                "matmul_gflops": matmul_gflops(&device, 10),
-            });
-            println!("{report}");
+            bench_gemma(case, warmup, iters, &device)
         }
         Command::Step {
             preset,
             batch,
             warmup,
             iters,
-        } => {
-            let Some(config) = step_preset(&preset) else {
-                eprintln!("error: --preset {preset}: expected tiny or mid");
-                std::process::exit(2);
-            };
-            if iters == 0 || batch == 0 {
-                eprintln!("error: --iters and --batch must be at least 1");
-                std::process::exit(2);
-            }
-            let timing = training_step(&config, batch, &device, warmup, iters);
-            let report = serde_json::json!({
-                "impl": "stpi-burn",
-                "device": format!("{:?}", cli.device),
-                "threads": std::env::var("RAYON_NUM_THREADS").ok(),
-                "preset": preset,
-                "fused_kernels": !cli.composed_ops,
-                "timing": timing,
-                "matmul_gflops": matmul_gflops(&device, 10),
-            });
-            println!("{report}");
-        }
+        } => bench_step(&preset, batch, warmup, iters, &device).map(|mut report| {
+            report["fused_kernels"] = (!cli.composed_ops).into();
+            report
+        }),
         Command::Infer {
             checkpoint,
             preset,
@@ -200,41 +163,106 @@ fn run(cli: Cli, device: Device) {
             batch,
             warmup,
             iters,
-        } => {
-            if iters == 0 || steps == 0 || batch == 0 {
-                eprintln!("error: --iters, --steps and --batch must be at least 1");
-                std::process::exit(2);
-            }
-            let model = match &checkpoint {
-                Some(path) => match Trained::load(path, &device) {
-                    Ok(trained) => trained.model,
-                    Err(e) => {
-                        eprintln!("error: {e}");
-                        std::process::exit(1);
-                    }
-                },
-                None => {
-                    let config = match preset.as_str() {
-                        "tiny" => StPiConfig::tiny(),
-                        "paper" => StPiConfig::paper(),
-                        other => {
-                            eprintln!("error: --preset {other}: expected tiny or paper");
-                            std::process::exit(2);
-                        }
-                    };
-                    config.init(&device)
-                }
-            };
-            let timing = infer_latency(&model, batch, steps, warmup, iters, &device);
-            let report = serde_json::json!({
-                "impl": "stpi-burn",
-                "device": format!("{:?}", cli.device),
-                "threads": std::env::var("RAYON_NUM_THREADS").ok(),
-                "model": checkpoint.map_or(preset, |p| p.display().to_string()),
-                "shape": model.config.shape,
-                "timing": timing,
-            });
+        } => bench_infer(checkpoint, preset, (steps, batch), (warmup, iters), &device),
+    };
+    match measured {
+        Ok(mut report) => {
+            report["impl"] = "stpi-burn".into();
+            report["device"] = format!("{:?}", cli.device).into();
+            report["threads"] = std::env::var("RAYON_NUM_THREADS").ok().into();
             println!("{report}");
         }
+        Err(Refusal { message, status }) => {
+            eprintln!("error: {message}");
+            std::process::exit(status);
+        }
     }
+}
+
+/// Why a benchmark did not run, and the exit status: 2 for a bad flag, 1 for a bad input.
+struct Refusal {
+    message: String,
+    status: i32,
+}
+
+fn usage(message: impl Into<String>) -> Refusal {
+    Refusal {
+        message: message.into(),
+        status: 2,
+    }
+}
+
+fn bench_gemma(
+    case: GemmaCase,
+    warmup: usize,
+    iters: usize,
+    device: &Device,
+) -> Result<serde_json::Value, Refusal> {
+    case.config().validate().map_err(|e| usage(e.to_string()))?;
+    if iters == 0 || case.seq == 0 || case.batch == 0 {
+        return Err(usage("--iters, --seq and --batch must be at least 1"));
+    }
+    let timing = gemma_forward_backward(&case, device, warmup, iters);
+    Ok(serde_json::json!({
+        "config": case,
+        "step_ms_median": timing.step_ms_median,
+        "step_ms_min": timing.step_ms_min,
+        "tokens_per_s": timing.tokens_per_s,
+        "peak_rss_mb": timing.peak_rss_mb,
+        "matmul_gflops": matmul_gflops(device, 10),
+    }))
+}
+
+fn bench_step(
+    preset: &str,
+    batch: usize,
+    warmup: usize,
+    iters: usize,
+    device: &Device,
+) -> Result<serde_json::Value, Refusal> {
+    let Some(config) = step_preset(preset) else {
+        return Err(usage(format!("--preset {preset}: expected tiny or mid")));
+    };
+    if iters == 0 || batch == 0 {
+        return Err(usage("--iters and --batch must be at least 1"));
+    }
+    let timing = training_step(&config, batch, device, warmup, iters);
+    Ok(serde_json::json!({
+        "preset": preset,
+        "timing": timing,
+        "matmul_gflops": matmul_gflops(device, 10),
+    }))
+}
+
+fn bench_infer(
+    checkpoint: Option<PathBuf>,
+    preset: String,
+    (steps, batch): (usize, usize),
+    (warmup, iters): (usize, usize),
+    device: &Device,
+) -> Result<serde_json::Value, Refusal> {
+    if iters == 0 || steps == 0 || batch == 0 {
+        return Err(usage("--iters, --steps and --batch must be at least 1"));
+    }
+    let model = match &checkpoint {
+        Some(path) => {
+            Trained::load(path, device)
+                .map_err(|e| Refusal {
+                    message: e.to_string(),
+                    status: 1,
+                })?
+                .model
+        }
+        None => match preset.as_str() {
+            "tiny" => StPiConfig::tiny().init(device),
+            "paper" => StPiConfig::paper().init(device),
+            other => return Err(usage(format!("--preset {other}: expected tiny or paper"))),
+        },
+    };
+    let timing = infer_latency(&model, batch, steps, warmup, iters, device);
+    Ok(serde_json::json!({
+        "model": checkpoint.map_or(preset, |p| p.display().to_string()),
+        "shape": model.config.shape,
+        "timing": timing,
+    }))
 }

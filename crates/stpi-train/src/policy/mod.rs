@@ -83,7 +83,7 @@ impl Policy {
             TextTokenizer::open(tokenizer_path).map_err(|source| TrainError::CheckpointInput {
                 config: config_path.clone(),
                 field: "data.tokenizer".into(),
-                source,
+                source: Box::new(source),
             })?;
         let vocab = trained.model_config.llm.vocab_size.unwrap_or(0);
         if tokenizer.vocab_size() > vocab {
@@ -202,7 +202,7 @@ fn source_error(config: &Path, index: usize, source: stpi_data::DataError) -> Tr
     TrainError::CheckpointInput {
         config: config.to_path_buf(),
         field: format!("data.sources[{index}]"),
-        source,
+        source: Box::new(source),
     }
 }
 
