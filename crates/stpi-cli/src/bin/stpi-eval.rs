@@ -4,15 +4,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use stpi_cli::args::{parse_generators, parse_prompt_mask};
-use stpi_cli::device::DeviceChoice;
+use stpi_cli::args::PolicyArgs;
 use stpi_cli::exit::{Tool, fail, message};
-use stpi_model::dual_generator::Generators;
-use stpi_model::prompts::PromptMask;
 use stpi_train::checkpoint;
 use stpi_train::config::LoadedConfig;
 use stpi_train::policy::metrics::{EvalOptions, MARKDOWN_HEADER, evaluate, markdown_row, table};
-use stpi_train::policy::{OpenOptions, Policy, open_sources};
+use stpi_train::policy::{Policy, open_sources};
 
 /// Measure a trained ST-π on a dataset: every sample of its sources once, in a fixed order.
 ///
@@ -78,19 +75,8 @@ struct Cli {
     /// The row's first cell for --markdown (default: the checkpoint path).
     #[arg(long)]
     label: Option<String>,
-    /// Run with this prompt mask instead of the trained one (none, bidirectional, causal).
-    #[arg(long, value_parser = parse_prompt_mask)]
-    prompt_mask: Option<PromptMask>,
-    /// Run only this generator, or both fused (spatial, temporal, both).
-    #[arg(long, value_parser = parse_generators)]
-    generators: Option<Generators>,
-    /// The folder training ran in: relative paths in the checkpoint's config (tokenizer,
-    /// datasets) are resolved against it (default: the current folder).
-    #[arg(long, value_name = "DIR")]
-    root: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
-    #[arg(long, default_value = "flex")]
-    device: DeviceChoice,
+    #[command(flatten)]
+    policy: PolicyArgs,
 }
 
 fn main() -> ExitCode {
@@ -103,12 +89,7 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), String> {
-    let device = cli.device.device()?;
-    let options = OpenOptions {
-        prompt_mask: cli.prompt_mask,
-        generators: cli.generators,
-        root: cli.root.clone(),
-    };
+    let (device, options) = cli.policy.resolve()?;
     let to_message = |e| message(&e, Tool::Policy);
     let policy = Policy::open(&cli.checkpoint, &device, &options).map_err(to_message)?;
     let (sources, batch_size) = match &cli.config {

@@ -4,13 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use stpi_cli::args::{parse_generators, parse_prompt_mask};
-use stpi_cli::device::DeviceChoice;
+use stpi_cli::args::PolicyArgs;
 use stpi_cli::exit::{Tool, fail, message};
-use stpi_model::dual_generator::Generators;
-use stpi_model::prompts::PromptMask;
+use stpi_train::policy::Policy;
 use stpi_train::policy::rollout::{RolloutOptions, plot_rollout, rollout, summary};
-use stpi_train::policy::{OpenOptions, Policy};
 
 /// Run a trained ST-π over one episode the way the paper executes it, and write what it
 /// planned and did.
@@ -74,19 +71,8 @@ struct Cli {
     /// Write the predicted and recorded end-effector paths here as a PNG.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// Run with this prompt mask instead of the trained one (none, bidirectional, causal).
-    #[arg(long, value_parser = parse_prompt_mask)]
-    prompt_mask: Option<PromptMask>,
-    /// Run only this generator, or both fused (spatial, temporal, both).
-    #[arg(long, value_parser = parse_generators)]
-    generators: Option<Generators>,
-    /// The folder training ran in: relative paths in the checkpoint's config (tokenizer,
-    /// datasets) are resolved against it (default: the current folder).
-    #[arg(long, value_name = "DIR")]
-    root: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
-    #[arg(long, default_value = "flex")]
-    device: DeviceChoice,
+    #[command(flatten)]
+    policy: PolicyArgs,
 }
 
 fn main() -> ExitCode {
@@ -99,12 +85,7 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), String> {
-    let device = cli.device.device()?;
-    let options = OpenOptions {
-        prompt_mask: cli.prompt_mask,
-        generators: cli.generators,
-        root: cli.root.clone(),
-    };
+    let (device, options) = cli.policy.resolve()?;
     let policy =
         Policy::open(&cli.checkpoint, &device, &options).map_err(|e| message(&e, Tool::Policy))?;
     let options = RolloutOptions {
