@@ -89,6 +89,15 @@ impl Episode {
         !self.ee_poses.is_empty()
     }
 
+    /// The episode, or its first problem as [`Episode::validate`] finds them: what readers
+    /// hand on when a caller does not need every problem listed.
+    pub fn validated(self) -> Result<Self, DataError> {
+        match self.validate().into_iter().next() {
+            Some(first) => Err(first),
+            None => Ok(self),
+        }
+    }
+
     fn at(&self) -> Location {
         Location::at(&self.source).episode(self.key.clone())
     }
@@ -139,6 +148,13 @@ impl Episode {
                 }
             }
         }
+        errors.extend(self.value_errors());
+        errors
+    }
+
+    /// Non-finite or decreasing timestamps, non-finite poses and gripper values.
+    fn value_errors(&self) -> Vec<DataError> {
+        let mut errors = Vec::new();
         for (i, w) in self.timestamps.windows(2).enumerate() {
             if w[1].is_nan() || w[1] < w[0] {
                 errors.push(DataError::invalid(

@@ -29,9 +29,7 @@ pub fn read_vertices(path: &Path) -> Result<Vec<[f32; 3]>> {
 
 pub fn parse_vertices(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 3]>> {
     const END: &[u8] = b"end_header\n";
-    let bad = |line: usize, detail: String| {
-        DataError::malformed(Location::at(path).line(line), "PLY", detail)
-    };
+    let bad = |line: usize, detail: String| malformed(path, line, detail);
     let header_len = bytes
         .windows(END.len())
         .position(|w| w == END)
@@ -44,80 +42,19 @@ pub fn parse_vertices(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 3]>> {
     if lines.next().map(|(_, l)| l) != Some("ply") {
         return Err(bad(1, "the file does not start with `ply`".into()));
     }
-    let mut vertex_count: Option<usize> = None;
-    let mut stride = 0usize;
-    let mut coords: [Option<Coord>; 3] = [None; 3];
-    let mut in_vertex = false;
+    let mut layout = Layout {
+        path,
+        vertex_count: None,
+        stride: 0,
+        coords: [None; 3],
+        in_vertex: false,
+    };
     for (n, line) in lines {
-        let words: Vec<&str> = line.split_whitespace().collect();
-        match words.as_slice() {
-            ["format", "binary_little_endian", _] => {}
-            ["format", other, _] => {
-                return Err(DataError::Unsupported {
-                    at: Box::new(Location::at(path).line(n)),
-                    what: format!("PLY format `{other}`"),
-                    hint: " (ScanNet meshes are binary_little_endian)".into(),
-                });
-            }
-            ["comment", ..] | ["obj_info", ..] | ["end_header"] => {}
-            ["element", "vertex", count] => {
-                if vertex_count.is_some() {
-                    return Err(bad(n, "a second `element vertex`".into()));
-                }
-                let count = count
-                    .parse()
-                    .map_err(|_| bad(n, format!("vertex count `{count}` is not a number")))?;
-                vertex_count = Some(count);
-                in_vertex = true;
-            }
-            // Elements after the vertices (faces) are skipped, so their layout does not matter;
-            // one before them would shift the vertex data by an amount we do not compute.
-            ["element", name, _] => {
-                if vertex_count.is_none() {
-                    return Err(DataError::Unsupported {
-                        at: Box::new(Location::at(path).line(n)),
-                        what: format!("a PLY element `{name}` before `vertex`"),
-                        hint: String::new(),
-                    });
-                }
-                in_vertex = false;
-            }
-            ["property", "list", ..] if in_vertex => {
-                return Err(DataError::Unsupported {
-                    at: Box::new(Location::at(path).line(n)),
-                    what: "a list property on PLY vertices".into(),
-                    hint: String::new(),
-                });
-            }
-            ["property", ty, name] if in_vertex => {
-                let size = scalar_size(ty)
-                    .ok_or_else(|| bad(n, format!("unknown property type `{ty}`")))?;
-                let axis = match *name {
-                    "x" => Some(0),
-                    "y" => Some(1),
-                    "z" => Some(2),
-                    _ => None,
-                };
-                if let Some(axis) = axis {
-                    coords[axis] = Some(match size {
-                        4 if ty.starts_with("float") => Coord::F32(stride),
-                        8 => Coord::F64(stride),
-                        _ => {
-                            return Err(bad(
-                                n,
-                                format!("vertex `{name}` is `{ty}`, expected float or double"),
-                            ));
-                        }
-                    });
-                }
-                stride += size;
-            }
-            ["property", ..] => {}
-            _ => return Err(bad(n, format!("unexpected header line `{line}`"))),
-        }
+        layout.line(n, line)?;
     }
-    let count = vertex_count.ok_or_else(|| bad(1, "no `element vertex` line".into()))?;
-    let [Some(x), Some(y), Some(z)] = coords else {
+    let (count, stride) = (layout.vertex_count, layout.stride);
+    let count = count.ok_or_else(|| bad(1, "no `element vertex` line".into()))?;
+    let [Some(x), Some(y), Some(z)] = layout.coords else {
         return Err(bad(1, "vertex element lacks x, y or z".into()));
     };
     let body = &bytes[header_len..];
@@ -146,6 +83,120 @@ pub fn parse_vertices(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 3]>> {
         .take(count)
         .map(|v| [read(v, x), read(v, y), read(v, z)])
         .collect())
+}
+
+fn malformed(path: &Path, line: usize, detail: String) -> DataError {
+    DataError::malformed(Location::at(path).line(line), "PLY", detail)
+}
+
+fn unsupported(path: &Path, line: usize, what: String, hint: &str) -> DataError {
+    DataError::Unsupported {
+        at: Box::new(Location::at(path).line(line)),
+        what,
+        hint: hint.into(),
+    }
+}
+
+/// The vertex layout as the header lines so far give it.
+struct Layout<'a> {
+    path: &'a Path,
+    vertex_count: Option<usize>,
+    /// Bytes per vertex.
+    stride: usize,
+    coords: [Option<Coord>; 3],
+    /// Whether the properties being read are the vertices'.
+    in_vertex: bool,
+}
+
+impl Layout<'_> {
+    /// Takes header line `n` (after the `ply` line).
+    fn line(&mut self, n: usize, line: &str) -> Result<()> {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["format", "binary_little_endian", _] => {}
+            ["format", other, _] => {
+                return Err(unsupported(
+                    self.path,
+                    n,
+                    format!("PLY format `{other}`"),
+                    " (ScanNet meshes are binary_little_endian)",
+                ));
+            }
+            ["comment", ..] | ["obj_info", ..] | ["end_header"] => {}
+            ["element", "vertex", count] => {
+                if self.vertex_count.is_some() {
+                    return Err(malformed(self.path, n, "a second `element vertex`".into()));
+                }
+                let count = count.parse().map_err(|_| {
+                    malformed(
+                        self.path,
+                        n,
+                        format!("vertex count `{count}` is not a number"),
+                    )
+                })?;
+                self.vertex_count = Some(count);
+                self.in_vertex = true;
+            }
+            // Elements after the vertices (faces) are skipped, so their layout does not matter;
+            // one before them would shift the vertex data by an amount we do not compute.
+            ["element", name, _] => {
+                if self.vertex_count.is_none() {
+                    return Err(unsupported(
+                        self.path,
+                        n,
+                        format!("a PLY element `{name}` before `vertex`"),
+                        "",
+                    ));
+                }
+                self.in_vertex = false;
+            }
+            ["property", "list", ..] if self.in_vertex => {
+                return Err(unsupported(
+                    self.path,
+                    n,
+                    "a list property on PLY vertices".into(),
+                    "",
+                ));
+            }
+            ["property", ty, name] if self.in_vertex => self.property(n, ty, name)?,
+            ["property", ..] => {}
+            _ => {
+                return Err(malformed(
+                    self.path,
+                    n,
+                    format!("unexpected header line `{line}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// A scalar vertex property of type `ty`: x, y and z are found by name.
+    fn property(&mut self, n: usize, ty: &str, name: &str) -> Result<()> {
+        let size = scalar_size(ty)
+            .ok_or_else(|| malformed(self.path, n, format!("unknown property type `{ty}`")))?;
+        let axis = match name {
+            "x" => Some(0),
+            "y" => Some(1),
+            "z" => Some(2),
+            _ => None,
+        };
+        if let Some(axis) = axis {
+            self.coords[axis] = Some(match size {
+                4 if ty.starts_with("float") => Coord::F32(self.stride),
+                8 => Coord::F64(self.stride),
+                _ => {
+                    return Err(malformed(
+                        self.path,
+                        n,
+                        format!("vertex `{name}` is `{ty}`, expected float or double"),
+                    ));
+                }
+            });
+        }
+        self.stride += size;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -111,11 +111,7 @@ impl RldsDataset {
 
     /// Reads an episode and fails on its first problem.
     pub fn read_episode(&self, r: RecordRef) -> Result<Episode> {
-        let episode = self.read_episode_unvalidated(r)?;
-        match episode.validate().into_iter().next() {
-            Some(first) => Err(first),
-            None => Ok(episode),
-        }
+        self.read_episode_unvalidated(r)?.validated()
     }
 
     /// Reads an episode without [`Episode::validate`], so `check` can list all its problems.

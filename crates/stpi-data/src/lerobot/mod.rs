@@ -2,24 +2,27 @@
 //! config names which features (or elements of vector features) are the end-effector pose, the
 //! gripper and the camera views, and [`roles`] guesses those it leaves out from the features'
 //! keys and `names`.
+//!
+//! - [`info`]: `meta/info.json` and its path templates; [`table`]: parquet files as rows;
+//! - [`v21`] and [`v30`]: where each version keeps its episodes, tasks, data and videos;
+//! - [`episode`]: one episode's rows read into an [`Episode`], the same for both versions.
 
+pub mod episode;
 pub mod info;
 pub mod roles;
 pub mod table;
+pub mod v21;
+pub mod v30;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use parquet::record::Field;
 use serde::Deserialize;
 
 use crate::depth::{DepthEncoding, DepthQuantisation};
-use crate::episode::{DepthSource, Episode, FrameSource, Pose, View};
-use crate::error::{DataError, EpisodeKey, Location, Result, parse_json, read_text};
-use crate::geometry::rotation_from_extrinsic_xyz;
-use info::{Info, TemplateValue, Version, fill_template};
+use crate::error::{DataError, Location, Result, parse_json, read_text};
+use info::{Info, Version};
 use roles::{Gap, Slot};
-use table::Table;
 
 /// Which features play which role. A role left out is guessed from `meta/info.json` (see
 /// [`roles`]): LeRobot's DROID-port keys where the dataset has them, else features and elements
@@ -131,79 +134,8 @@ const FRAME_INDEX: &str = "frame_index";
 const EPISODE_INDEX: &str = "episode_index";
 const TASK_INDEX: &str = "task_index";
 
-#[derive(Deserialize)]
-struct EpisodeLine {
-    episode_index: u64,
-    #[serde(default)]
-    tasks: Vec<String>,
-    length: usize,
-}
-
-#[derive(Deserialize)]
-struct TaskLine {
-    task_index: i64,
-    task: String,
-}
-
-fn jsonl<T: serde::de::DeserializeOwned>(path: &Path) -> Result<Vec<T>> {
-    read_text(path)?
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(n, l)| {
-            serde_json::from_str(l)
-                .map_err(|e| DataError::malformed(Location::at(path).line(n + 1), "JSON", e))
-        })
-        .collect()
-}
-
-fn cell_error(table: &Table, row: usize, column: &str, expected: &str, found: String) -> DataError {
-    DataError::invalid(
-        Location::at(&table.path).field(format!("{column} (row {row})")),
-        expected,
-        found,
-    )
-}
-
-fn int_cell(table: &Table, row: usize, column: &str) -> Result<i64> {
-    let c = table.column(column)?;
-    table::as_i64(&table.rows[row][c]).ok_or_else(|| {
-        cell_error(
-            table,
-            row,
-            column,
-            "an integer",
-            table::describe(&table.rows[row][c]),
-        )
-    })
-}
-
-fn index_cell(table: &Table, row: usize, column: &str) -> Result<u64> {
-    let v = int_cell(table, row, column)?;
-    u64::try_from(v)
-        .map_err(|_| cell_error(table, row, column, "a non-negative integer", v.to_string()))
-}
-
-/// Every `*.parquet` under `dir`'s `chunk-*/` folders, sorted (big datasets split their episode
-/// table over several files).
-fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut files = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for entry in std::fs::read_dir(&d).map_err(|e| DataError::io(Location::at(&d), e))? {
-            let path = entry
-                .map_err(|e| DataError::io(Location::at(&d), e))?
-                .path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.extension().is_some_and(|e| e == "parquet") {
-                files.push(path);
-            }
-        }
-    }
-    files.sort();
-    Ok(files)
-}
+/// Episodes in index order, and task_index → task text.
+type Meta = (Vec<EpisodeMeta>, BTreeMap<i64, String>);
 
 impl LeRobotDataset {
     /// Opens the dataset with every role resolved: a role the config leaves out and no guess
@@ -226,8 +158,8 @@ impl LeRobotDataset {
         let (config, gaps) = config.filled(&info);
         let actions = check_features(&info, &info_path, &config)?;
         let (episodes, tasks) = match version {
-            Version::V21 => read_v21_meta(root)?,
-            Version::V30 => read_v30_meta(root, &info, &config)?,
+            Version::V21 => v21::read_meta(root)?,
+            Version::V30 => v30::read_meta(root, &info, &config)?,
         };
         let dataset = LeRobotDataset {
             root: root.to_path_buf(),
@@ -248,25 +180,8 @@ impl LeRobotDataset {
     fn data_path(&self, meta: &EpisodeMeta) -> Result<PathBuf> {
         let at = Location::at(self.info_path()).field("data_path");
         let rel = match (self.version, meta.data_file) {
-            (Version::V30, Some((chunk, file))) => fill_template(
-                &self.info.data_path,
-                &[
-                    ("chunk_index", TemplateValue::Int(chunk)),
-                    ("file_index", TemplateValue::Int(file)),
-                ],
-                &at,
-            )?,
-            _ => fill_template(
-                &self.info.data_path,
-                &[
-                    (
-                        "episode_chunk",
-                        TemplateValue::Int(meta.index / self.info.chunks_size.max(1)),
-                    ),
-                    ("episode_index", TemplateValue::Int(meta.index)),
-                ],
-                &at,
-            )?,
+            (Version::V30, Some(file)) => v30::data_path(&self.info, file, &at)?,
+            _ => v21::data_path(&self.info, meta, &at)?,
         };
         Ok(self.root.join(rel))
     }
@@ -282,238 +197,10 @@ impl LeRobotDataset {
             )
         })?;
         let (rel, offset) = match self.version {
-            Version::V30 => {
-                let &(chunk, file, from) = meta.videos.get(key).ok_or_else(|| {
-                    DataError::invalid(
-                        Location::at(self.root.join("meta/episodes"))
-                            .episode(EpisodeKey::Index(meta.index))
-                            .field(format!("videos/{key}/chunk_index")),
-                        "the episode's video location",
-                        "no such columns",
-                    )
-                })?;
-                let rel = fill_template(
-                    template,
-                    &[
-                        ("video_key", TemplateValue::Str(key)),
-                        ("chunk_index", TemplateValue::Int(chunk)),
-                        ("file_index", TemplateValue::Int(file)),
-                    ],
-                    &at,
-                )?;
-                (rel, from)
-            }
-            Version::V21 => {
-                let rel = fill_template(
-                    template,
-                    &[
-                        ("video_key", TemplateValue::Str(key)),
-                        (
-                            "episode_chunk",
-                            TemplateValue::Int(meta.index / self.info.chunks_size.max(1)),
-                        ),
-                        ("episode_index", TemplateValue::Int(meta.index)),
-                    ],
-                    &at,
-                )?;
-                (rel, 0.0)
-            }
+            Version::V30 => v30::video_path(&self.root, template, meta, key, &at)?,
+            Version::V21 => (v21::video_path(&self.info, template, meta, key, &at)?, 0.0),
         };
         Ok((self.root.join(rel), offset))
-    }
-
-    /// Reads episode number `i` (position in `episodes`, not necessarily its index) and fails
-    /// on its first problem.
-    pub fn read_episode(&self, i: usize) -> Result<Episode> {
-        let episode = self.read_episode_unvalidated(i)?;
-        match episode.validate().into_iter().next() {
-            Some(first) => Err(first),
-            None => Ok(episode),
-        }
-    }
-
-    /// Reads an episode without [`Episode::validate`], so `check` can list all its problems.
-    pub fn read_episode_unvalidated(&self, i: usize) -> Result<Episode> {
-        let meta = self.episodes.get(i).ok_or_else(|| {
-            DataError::invalid(
-                Location::at(&self.root),
-                format!("an episode position below {}", self.episodes.len()),
-                i.to_string(),
-            )
-        })?;
-        let key = EpisodeKey::Index(meta.index);
-        let path = self.data_path(meta)?;
-        let images: Vec<&str> = self
-            .config
-            .visual_features()
-            .filter(|v| self.info.features[*v].dtype == "image")
-            .collect();
-        let mut columns = vec![TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, TASK_INDEX];
-        // The pose and the gripper may share a column (`observation.state[0:6]` and `[6]`).
-        for slot in self.actions.iter().flat_map(|a| [&a.ee_pose, &a.gripper]) {
-            if !columns.contains(&slot.key.as_str()) {
-                columns.push(&slot.key);
-            }
-        }
-        columns.extend(&images);
-        // Rows are still matched by episode_index below: the range only picks row groups.
-        let table = Table::read_rows(&path, Some(&columns), meta.rows.clone())?;
-        let at = |frame: usize, field: &str| {
-            Location::at(&path)
-                .episode(key.clone())
-                .frame(frame)
-                .field(field)
-        };
-        let col = |name: &str| table.column(name);
-        let (c_ts, c_fi, c_ei, c_ti) = (
-            col(TIMESTAMP)?,
-            col(FRAME_INDEX)?,
-            col(EPISODE_INDEX)?,
-            col(TASK_INDEX)?,
-        );
-        let actions = match &self.actions {
-            Some(a) => Some((
-                col(&a.ee_pose.key)?,
-                &a.ee_pose,
-                col(&a.gripper.key)?,
-                &a.gripper,
-            )),
-            None => None,
-        };
-
-        // v3.0 files hold many episodes; v2.1 files one, but checking costs nothing.
-        let mut rows: Vec<(i64, &Vec<Field>)> = Vec::new();
-        for (r, row) in table.rows.iter().enumerate() {
-            let ep = table::as_i64(&row[c_ei]).ok_or_else(|| {
-                cell_error(
-                    &table,
-                    r,
-                    EPISODE_INDEX,
-                    "an integer",
-                    table::describe(&row[c_ei]),
-                )
-            })?;
-            if u64::try_from(ep) == Ok(meta.index) {
-                let fi = table::as_i64(&row[c_fi]).ok_or_else(|| {
-                    cell_error(
-                        &table,
-                        r,
-                        FRAME_INDEX,
-                        "an integer",
-                        table::describe(&row[c_fi]),
-                    )
-                })?;
-                rows.push((fi, row));
-            }
-        }
-        rows.sort_by_key(|(fi, _)| *fi);
-        if rows.len() != meta.length {
-            return Err(DataError::invalid(
-                Location::at(&path).episode(key).field(EPISODE_INDEX),
-                format!("{} rows (the episode's length in meta)", meta.length),
-                format!("{} rows", rows.len()),
-            ));
-        }
-        for (n, (fi, _)) in rows.iter().enumerate() {
-            if *fi != n as i64 {
-                return Err(DataError::invalid(
-                    at(n, FRAME_INDEX),
-                    format!("frame_index {n} (frames 0..{} without gaps)", meta.length),
-                    fi.to_string(),
-                ));
-            }
-        }
-
-        let mut timestamps = Vec::with_capacity(rows.len());
-        let mut ee_poses = Vec::with_capacity(rows.len());
-        let mut gripper = Vec::with_capacity(rows.len());
-        for (n, (_, row)) in rows.iter().enumerate() {
-            let floats = |c: usize, name: &str, len: usize| {
-                table::floats(&row[c], len).map_err(|found| {
-                    DataError::invalid(at(n, name), format!("{len} floats"), found)
-                })
-            };
-            timestamps.push(floats(c_ts, TIMESTAMP, 1)?[0]);
-            let Some((c_pose, pose, c_grip, grip)) = actions else {
-                continue;
-            };
-            let values = |c: usize, slot: &Slot| -> Result<Vec<f64>> {
-                let all = floats(c, &slot.key, slot.width)?;
-                Ok(all[slot.offset..slot.offset + slot.len].to_vec())
-            };
-            let p = values(c_pose, pose)?;
-            ee_poses.push(Pose {
-                position: [p[0], p[1], p[2]],
-                rotation: rotation_from_extrinsic_xyz(p[3], p[4], p[5]),
-            });
-            gripper.push(values(c_grip, grip)?[0]);
-        }
-        let task_index = rows
-            .first()
-            .and_then(|(_, row)| table::as_i64(&row[c_ti]))
-            .unwrap_or_default();
-        let instruction = self.tasks.get(&task_index).cloned().ok_or_else(|| {
-            DataError::invalid(
-                at(0, TASK_INDEX),
-                "a task_index listed in the tasks table",
-                task_index.to_string(),
-            )
-        })?;
-
-        let frames = |name: &str| -> Result<FrameSource> {
-            Ok(match self.info.features[name].dtype.as_str() {
-                "image" => {
-                    let c = col(name)?;
-                    let bytes = rows
-                        .iter()
-                        .enumerate()
-                        .map(|(n, (_, row))| {
-                            table::image_bytes(&row[c]).map_err(|found| {
-                                DataError::invalid(
-                                    at(n, name),
-                                    "an image struct {bytes, path}",
-                                    found,
-                                )
-                            })
-                        })
-                        .collect::<Result<_>>()?;
-                    FrameSource::Encoded(bytes)
-                }
-                _ => {
-                    let (video, offset) = self.video_path(meta, name)?;
-                    FrameSource::Video {
-                        path: video,
-                        times: timestamps.iter().map(|t| offset + t).collect(),
-                    }
-                }
-            })
-        };
-        let mut views = Vec::new();
-        for name in &self.config.views {
-            let depth = match self.config.depth.get(name) {
-                Some(key) => Some(DepthSource {
-                    frames: frames(key)?,
-                    encoding: depth_encoding(&self.info, &self.info_path(), key)?,
-                }),
-                None => None,
-            };
-            views.push(View {
-                name: name.clone(),
-                frames: frames(name)?,
-                depth,
-            });
-        }
-
-        Ok(Episode {
-            key,
-            source: path,
-            instruction,
-            fps: self.info.fps,
-            timestamps,
-            ee_poses,
-            gripper,
-            views,
-        })
     }
 
     /// `meta/stats.json` (v2.0, v3.0), if present.
@@ -602,156 +289,4 @@ fn depth_encoding(info: &Info, info_path: &Path, key: &str) -> Result<DepthEncod
             format!("{other:?}"),
         )),
     }
-}
-
-type Meta = (Vec<EpisodeMeta>, BTreeMap<i64, String>);
-
-fn read_v21_meta(root: &Path) -> Result<Meta> {
-    let episodes = jsonl::<EpisodeLine>(&root.join("meta/episodes.jsonl"))?
-        .into_iter()
-        .map(|e| EpisodeMeta {
-            index: e.episode_index,
-            tasks: e.tasks,
-            length: e.length,
-            data_file: None,
-            rows: None,
-            videos: BTreeMap::new(),
-        })
-        .collect();
-    let tasks = jsonl::<TaskLine>(&root.join("meta/tasks.jsonl"))?
-        .into_iter()
-        .map(|t| (t.task_index, t.task))
-        .collect();
-    Ok((episodes, tasks))
-}
-
-fn read_v30_meta(root: &Path, info: &Info, config: &LeRobotConfig) -> Result<Meta> {
-    let mut episodes = Vec::new();
-    let files = parquet_files(&root.join("meta/episodes"))?;
-    if files.is_empty() {
-        return Err(DataError::invalid(
-            Location::at(root.join("meta/episodes")),
-            "episode tables (chunk-*/file-*.parquet)",
-            "none",
-        ));
-    }
-    for file in files {
-        let videos: Vec<&str> = config
-            .visual_features()
-            .filter(|v| info.features[*v].dtype == "video")
-            .collect();
-        let mut columns: Vec<String> = [
-            EPISODE_INDEX,
-            "tasks",
-            "length",
-            "data/chunk_index",
-            "data/file_index",
-        ]
-        .map(String::from)
-        .to_vec();
-        for key in &videos {
-            for part in ["chunk_index", "file_index", "from_timestamp"] {
-                columns.push(format!("videos/{key}/{part}"));
-            }
-        }
-        // Global row ranges, where the table has them (LeRobot's writer always does).
-        let ranges = ["dataset_from_index", "dataset_to_index"];
-        let has_ranges = {
-            let present = Table::column_names(&file)?;
-            ranges.iter().all(|r| present.iter().any(|p| p == r))
-        };
-        if has_ranges {
-            columns.extend(ranges.map(String::from));
-        }
-        // Only the columns needed: the per-episode stats columns are most of the file.
-        let names: Vec<&str> = columns.iter().map(String::as_str).collect();
-        let table = Table::read(&file, Some(&names))?;
-        for r in 0..table.rows.len() {
-            let tasks_col = table.column("tasks")?;
-            let tasks = table::strings(&table.rows[r][tasks_col])
-                .map_err(|found| cell_error(&table, r, "tasks", "a list of strings", found))?;
-            let mut v = BTreeMap::new();
-            for key in &videos {
-                let from_col = format!("videos/{key}/from_timestamp");
-                let c = table.column(&from_col)?;
-                let from = table::as_f64(&table.rows[r][c]).ok_or_else(|| {
-                    cell_error(
-                        &table,
-                        r,
-                        &from_col,
-                        "a float",
-                        table::describe(&table.rows[r][c]),
-                    )
-                })?;
-                v.insert(
-                    key.to_string(),
-                    (
-                        index_cell(&table, r, &format!("videos/{key}/chunk_index"))?,
-                        index_cell(&table, r, &format!("videos/{key}/file_index"))?,
-                        from,
-                    ),
-                );
-            }
-            episodes.push(EpisodeMeta {
-                index: index_cell(&table, r, EPISODE_INDEX)?,
-                tasks,
-                length: usize::try_from(index_cell(&table, r, "length")?).unwrap_or(usize::MAX),
-                data_file: Some((
-                    index_cell(&table, r, "data/chunk_index")?,
-                    index_cell(&table, r, "data/file_index")?,
-                )),
-                rows: if has_ranges {
-                    Some(
-                        index_cell(&table, r, "dataset_from_index")?
-                            ..index_cell(&table, r, "dataset_to_index")?,
-                    )
-                } else {
-                    None
-                },
-                videos: v,
-            });
-        }
-    }
-    episodes.sort_by_key(|e| e.index);
-    // The ranges are global; a data file starts at the first row of its first episode.
-    let mut file_start: BTreeMap<(u64, u64), u64> = BTreeMap::new();
-    for e in &episodes {
-        if let (Some(f), Some(r)) = (e.data_file, &e.rows) {
-            let start = file_start.entry(f).or_insert(r.start);
-            *start = (*start).min(r.start);
-        }
-    }
-    for e in &mut episodes {
-        if let (Some(f), Some(r)) = (e.data_file, &e.rows) {
-            let start = file_start[&f];
-            // Saturating: a malformed range (to < from) then reads nothing and is reported as
-            // a row-count mismatch, not an overflow.
-            e.rows = Some(r.start - start..r.end.saturating_sub(start));
-        }
-    }
-
-    // tasks.parquet is written from a pandas frame indexed by the task text, so the text is the
-    // index column (`__index_level_0__`); its real name is in the `pandas` metadata.
-    let path = root.join("meta/tasks.parquet");
-    let table = Table::read(&path, None)?;
-    let task_col = if table.columns.iter().any(|c| c == "task") {
-        "task".to_string()
-    } else {
-        pandas_index_column(&table).unwrap_or_else(|| "__index_level_0__".into())
-    };
-    let c = table.column(&task_col)?;
-    let mut tasks = BTreeMap::new();
-    for r in 0..table.rows.len() {
-        let text = table::string(&table.rows[r][c])
-            .map_err(|found| cell_error(&table, r, &task_col, "a string", found))?;
-        tasks.insert(int_cell(&table, r, TASK_INDEX)?, text.to_string());
-    }
-    Ok((episodes, tasks))
-}
-
-/// The parquet field of the first pandas index column (pandas stores the index under a
-/// generated name such as `__index_level_0__` and lists it in the `pandas` metadata).
-fn pandas_index_column(table: &Table) -> Option<String> {
-    let meta: serde_json::Value = serde_json::from_str(table.metadata("pandas")?).ok()?;
-    Some(meta.get("index_columns")?.get(0)?.as_str()?.to_string())
 }

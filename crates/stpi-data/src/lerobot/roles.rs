@@ -103,27 +103,60 @@ pub fn resolve(
         Some((key, select)) => (key, Some(select)),
         None => (reference, None),
     };
-    let feature = info.feature(info_path, key)?;
-    let at = || Location::at(info_path).field(format!("features.{key}"));
-    let want = |what: &str| format!("{what} for `{role}` = {reference:?}");
-    if !is_float(feature) {
-        return Err(DataError::invalid(
-            at(),
-            want(&format!("{len} float value(s)")),
-            describe(feature),
-        ));
+    let r = Resolving {
+        info_path,
+        role,
+        reference,
+        key,
+        feature: info.feature(info_path, key)?,
+        len,
+    };
+    if !is_float(r.feature) {
+        return Err(r.error(&format!("{len} float value(s)"), describe(r.feature)));
     }
-    let width = feature.len();
-    let slot = |offset: usize| Slot {
+    let offset = match select {
+        None => r.whole()?,
+        Some(select) => match select.split_once(':') {
+            Some((a, b)) => r.range(a, b, select)?,
+            None => r.element(select)?,
+        },
+    };
+    Ok(Slot {
         key: key.to_string(),
         offset,
         len,
-        width,
-    };
-    let names = element_names(feature);
-    let Some(select) = select else {
+        width: r.feature.len(),
+    })
+}
+
+/// A reference being resolved: `key` (the feature) and what `role` needs of it.
+struct Resolving<'a> {
+    info_path: &'a Path,
+    role: &'a str,
+    reference: &'a str,
+    key: &'a str,
+    feature: &'a Feature,
+    len: usize,
+}
+
+impl Resolving<'_> {
+    fn error(&self, expected: &str, found: String) -> DataError {
+        DataError::invalid(
+            Location::at(self.info_path).field(format!("features.{}", self.key)),
+            format!("{expected} for `{}` = {:?}", self.role, self.reference),
+            found,
+        )
+    }
+
+    fn of_feature(&self, select: &str) -> String {
+        format!("[{select}] of {}", describe(self.feature))
+    }
+
+    /// The whole feature, which must be `len` wide.
+    fn whole(&self) -> Result<usize> {
+        let (key, len, width) = (self.key, self.len, self.feature.len());
         if width == len {
-            return Ok(slot(0));
+            return Ok(0);
         }
         let hint = match len {
             1 => format!(
@@ -132,68 +165,61 @@ pub fn resolve(
             ),
             _ => format!("pick elements, e.g. \"{key}[0:{len}]\""),
         };
-        return Err(DataError::invalid(
-            at(),
-            want(&format!("float32/float64 of shape [{len}] ({hint})")),
-            describe(feature),
-        ));
-    };
-    let offset = match select.split_once(':') {
-        Some((a, b)) => {
-            let (a, b) = match (a.trim().parse::<usize>(), b.trim().parse::<usize>()) {
-                (Ok(a), Ok(b)) => (a, b),
-                _ => {
-                    return Err(DataError::invalid(
-                        at(),
-                        want("an index range `[start:end]` of integers"),
-                        format!("[{select}]"),
-                    ));
-                }
-            };
-            if b <= a || b - a != len || b > width {
-                return Err(DataError::invalid(
-                    at(),
-                    want(&format!("a range of {len} element(s) within 0..{width}")),
-                    format!("[{select}] of {}", describe(feature)),
-                ));
-            }
-            a
+        Err(self.error(
+            &format!("float32/float64 of shape [{len}] ({hint})"),
+            describe(self.feature),
+        ))
+    }
+
+    /// `[a:b]`: exactly `len` elements within the feature.
+    fn range(&self, a: &str, b: &str, select: &str) -> Result<usize> {
+        let (len, width) = (self.len, self.feature.len());
+        let (Ok(a), Ok(b)) = (a.trim().parse::<usize>(), b.trim().parse::<usize>()) else {
+            return Err(self.error(
+                "an index range `[start:end]` of integers",
+                format!("[{select}]"),
+            ));
+        };
+        if b <= a || b - a != len || b > width {
+            return Err(self.error(
+                &format!("a range of {len} element(s) within 0..{width}"),
+                self.of_feature(select),
+            ));
         }
-        None => match select.trim().parse::<usize>() {
+        Ok(a)
+    }
+
+    /// `[i]` or `[name]`: one element, for a role that needs one value.
+    fn element(&self, select: &str) -> Result<usize> {
+        let (key, len, width) = (self.key, self.len, self.feature.len());
+        let offset = match select.trim().parse::<usize>() {
             Ok(i) => i,
-            Err(_) => names
-                .as_ref()
+            Err(_) => element_names(self.feature)
                 .and_then(|n| n.iter().position(|name| name == select))
                 .ok_or_else(|| {
-                    DataError::invalid(
-                        at(),
-                        want("an element index or one of the feature's names"),
-                        format!("[{select}] of {}", describe(feature)),
+                    self.error(
+                        "an element index or one of the feature's names",
+                        self.of_feature(select),
                     )
                 })?,
-        },
-    };
-    if select.contains(':') {
-        return Ok(slot(offset));
+        };
+        if len != 1 {
+            return Err(self.error(
+                &format!(
+                    "{len} values: a range such as \"{key}[{offset}:{}]\"",
+                    offset + len
+                ),
+                format!("one element, [{select}]"),
+            ));
+        }
+        if offset >= width {
+            return Err(self.error(
+                &format!("an element index below {width}"),
+                self.of_feature(select),
+            ));
+        }
+        Ok(offset)
     }
-    if len != 1 {
-        return Err(DataError::invalid(
-            at(),
-            want(&format!(
-                "{len} values: a range such as \"{key}[{offset}:{}]\"",
-                offset + len
-            )),
-            format!("one element, [{select}]"),
-        ));
-    }
-    if offset >= width {
-        return Err(DataError::invalid(
-            at(),
-            want(&format!("an element index below {width}")),
-            format!("[{select}] of {}", describe(feature)),
-        ));
-    }
-    Ok(slot(offset))
 }
 
 /// Float features in the order guesses try them: `observation.*` first for a measured role,

@@ -28,6 +28,35 @@ fn parquet_error(path: &Path, e: impl std::fmt::Display) -> DataError {
     DataError::malformed(Location::at(path), "parquet", e)
 }
 
+/// The schema of `columns` (every column when `None`); a requested column the file lacks is an
+/// error.
+fn projection(path: &Path, fields: &[Arc<Type>], columns: Option<&[&str]>) -> Result<Option<Type>> {
+    let Some(names) = columns else {
+        return Ok(None);
+    };
+    let selected = names
+        .iter()
+        .map(|name| {
+            fields
+                .iter()
+                .find(|f| f.name() == *name)
+                .cloned()
+                .ok_or_else(|| {
+                    DataError::invalid(
+                        Location::at(path).field(*name),
+                        "a column of that name",
+                        "none",
+                    )
+                })
+        })
+        .collect::<Result<Vec<Arc<Type>>>>()?;
+    Type::group_type_builder("schema")
+        .with_fields(selected)
+        .build()
+        .map(Some)
+        .map_err(|e| parquet_error(path, e))
+}
+
 impl Table {
     /// Reads `columns` (all when `None`); a requested column the file lacks is an error.
     pub fn read(path: &Path, columns: Option<&[&str]>) -> Result<Self> {
@@ -55,33 +84,7 @@ impl Table {
             })
             .unwrap_or_default();
         let fields = file_meta.schema().get_fields();
-        let projection = match columns {
-            None => None,
-            Some(names) => {
-                let selected = names
-                    .iter()
-                    .map(|name| {
-                        fields
-                            .iter()
-                            .find(|f| f.name() == *name)
-                            .cloned()
-                            .ok_or_else(|| {
-                                DataError::invalid(
-                                    Location::at(path).field(*name),
-                                    "a column of that name",
-                                    "none",
-                                )
-                            })
-                    })
-                    .collect::<Result<Vec<Arc<Type>>>>()?;
-                Some(
-                    Type::group_type_builder("schema")
-                        .with_fields(selected)
-                        .build()
-                        .map_err(|e| parquet_error(path, e))?,
-                )
-            }
-        };
+        let projection = projection(path, fields, columns)?;
         let names: Vec<String> = match &projection {
             Some(p) => p
                 .get_fields()
@@ -150,6 +153,40 @@ impl Table {
             .find(|(k, _)| k == key)
             .map(|(_, v)| v.as_str())
     }
+}
+
+/// A cell of `column` in `row` that is not what the reader expected.
+pub fn cell_error(
+    table: &Table,
+    row: usize,
+    column: &str,
+    expected: &str,
+    found: String,
+) -> DataError {
+    DataError::invalid(
+        Location::at(&table.path).field(format!("{column} (row {row})")),
+        expected,
+        found,
+    )
+}
+
+pub fn int_cell(table: &Table, row: usize, column: &str) -> Result<i64> {
+    let c = table.column(column)?;
+    as_i64(&table.rows[row][c]).ok_or_else(|| {
+        cell_error(
+            table,
+            row,
+            column,
+            "an integer",
+            describe(&table.rows[row][c]),
+        )
+    })
+}
+
+pub fn index_cell(table: &Table, row: usize, column: &str) -> Result<u64> {
+    let v = int_cell(table, row, column)?;
+    u64::try_from(v)
+        .map_err(|_| cell_error(table, row, column, "a non-negative integer", v.to_string()))
 }
 
 /// A short description of a cell's type for error messages.
