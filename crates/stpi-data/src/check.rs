@@ -18,7 +18,7 @@ use crate::rlds::RldsDataset;
 use crate::sample::sample_frames;
 use crate::scannet::ScanNetDataset;
 use crate::sidecar::SubtaskSidecar;
-use crate::source::EpisodeReader;
+use crate::source::{EpisodeReader, ScanNetSource};
 use crate::subtasks::{SubtaskMode, missing_sidecar, whole_episode};
 use crate::tfds::{DATASET_INFO_FILE, DatasetInfo, FEATURES_FILE, Features};
 
@@ -264,7 +264,7 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
         SourceConfig::Scannet { path, layout, .. } => {
             report.kind = "ScanNet + ScanRefer";
             match ScanNetDataset::open(path, layout.clone()) {
-                Ok(ds) => check_scannet(&ds, progress, &mut report),
+                Ok(ds) => check_scannet(&ScanNetSource::open(ds), progress, &mut report),
                 Err(e) => report.problems.push(e),
             }
         }
@@ -428,7 +428,8 @@ fn check_shard_lengths(ds: &RldsDataset, all_shards: bool, report: &mut Report) 
     }
 }
 
-fn check_scannet(ds: &ScanNetDataset, progress: &ProgressBar, report: &mut Report) {
+fn check_scannet(source: &ScanNetSource, progress: &ProgressBar, report: &mut Report) {
+    let ds = &source.dataset;
     progress.set_length(ds.scenes.len() as u64);
     for scene in ds.scenes.values() {
         progress.inc(1);
@@ -464,8 +465,8 @@ fn check_scannet(ds: &ScanNetDataset, progress: &ProgressBar, report: &mut Repor
             }
         }
     }
-    report.samples = ds.samples.len();
-    for &d in &ds.unused_descriptions {
+    report.samples = source.samples.len();
+    for &d in &source.unused_descriptions {
         let desc = &ds.descriptions[d];
         report.notes.push(format!(
             "description {d} ({} object {} {:?}) has no sample: no box (wall/floor/ceiling or no vertices) or no frame sees it",

@@ -34,7 +34,7 @@ use crate::loader::{LoaderConfig, Mixture};
 use crate::rlds::{RldsConfig, RldsDataset};
 use crate::sample::SampleConfig;
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
-use crate::source::{EpisodeReader, EpisodeSource, SampleSource};
+use crate::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource};
 use crate::subtasks::SubtaskMode;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -160,7 +160,8 @@ impl SourceConfig {
 
     pub fn open(&self) -> Result<Arc<dyn SampleSource>> {
         if let SourceConfig::Scannet { path, layout, .. } = self {
-            return Ok(Arc::new(ScanNetDataset::open(path, layout.clone())?));
+            let dataset = ScanNetDataset::open(path, layout.clone())?;
+            return Ok(Arc::new(ScanNetSource::open(dataset)));
         }
         match self.open_episodes()? {
             Some(source) => Ok(Arc::new(source)),

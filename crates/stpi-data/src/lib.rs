@@ -9,7 +9,8 @@
 //!   sub-task [`sidecar`], still images in [`image_io`], depth maps in metres in [`depth`];
 //!   [`subtasks`] says whether a source's sub-tasks come from the sidecar or are whole
 //!   episodes;
-//! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2);
+//! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2), where
+//!   every source's samples are assembled: readers only yield episodes and scenes;
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);

@@ -1,6 +1,6 @@
 //! Datasets opened for sampling: the list of (episode, frame) pairs that make samples, and how to
 //! build sample i. One kind for episode data (LeRobot, RLDS — with their sub-task sidecar) and
-//! one for ScanNet.
+//! one for ScanNet; [`crate::sample`] decides what each sample holds.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -9,7 +9,9 @@ use crate::episode::Episode;
 use crate::error::{DataError, Location, Result};
 use crate::lerobot::LeRobotDataset;
 use crate::rlds::{RecordRef, RldsDataset};
-use crate::sample::{Sample, SampleConfig, assemble, sample_frames};
+use crate::sample::{
+    Sample, SampleConfig, assemble, assemble_scene, grounding_index, sample_frames,
+};
 use crate::scannet::ScanNetDataset;
 use crate::sidecar::Subtask;
 use crate::subtasks::{SubtaskMode, read_sidecar, whole_episode};
@@ -55,11 +57,7 @@ impl EpisodeReader {
     }
 
     pub fn read(&self, pos: usize) -> Result<Episode> {
-        let episode = self.read_unvalidated(pos)?;
-        match episode.validate().into_iter().next() {
-            Some(first) => Err(first),
-            None => Ok(episode),
-        }
+        self.read_unvalidated(pos)?.validated()
     }
 
     pub fn read_unvalidated(&self, pos: usize) -> Result<Episode> {
@@ -188,9 +186,30 @@ impl SampleSource for EpisodeSource {
     }
 }
 
-impl SampleSource for ScanNetDataset {
+/// A ScanNet dataset opened for sampling: the (description, frame) pairs that make samples.
+pub struct ScanNetSource {
+    pub dataset: ScanNetDataset,
+    /// (index into `dataset.descriptions`, position into its scene's `frames`).
+    pub samples: Vec<(usize, usize)>,
+    /// Descriptions with no sample: their object has no box (an excluded class, or no
+    /// vertices) or no frame sees it.
+    pub unused_descriptions: Vec<usize>,
+}
+
+impl ScanNetSource {
+    pub fn open(dataset: ScanNetDataset) -> Self {
+        let (samples, unused_descriptions) = grounding_index(&dataset);
+        ScanNetSource {
+            dataset,
+            samples,
+            unused_descriptions,
+        }
+    }
+}
+
+impl SampleSource for ScanNetSource {
     fn root(&self) -> &std::path::Path {
-        &self.root
+        &self.dataset.root
     }
 
     fn len(&self) -> usize {
@@ -198,9 +217,20 @@ impl SampleSource for ScanNetDataset {
     }
 
     fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)> {
-        let sample = ScanNetDataset::sample(self, i, config)?;
-        let d = &self.descriptions[self.samples[i].0];
-        let episode = self.scenes[&d.scene_id].episode(self.config.fps, &d.description);
-        Ok((sample, Arc::new(episode)))
+        let &(d, position) = self.samples.get(i).ok_or_else(|| {
+            DataError::invalid(
+                Location::at(self.root()),
+                format!("a sample index below {}", self.samples.len()),
+                i.to_string(),
+            )
+        })?;
+        let description = &self.dataset.descriptions[d];
+        let scene = &self.dataset.scenes[&description.scene_id];
+        let fps = self.dataset.config.fps;
+        let sample = assemble_scene(scene, description, position, fps, config)?;
+        Ok((
+            sample,
+            Arc::new(scene.episode(fps, &description.description)),
+        ))
     }
 }

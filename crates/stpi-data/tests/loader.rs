@@ -9,7 +9,7 @@ use stpi_data::loader::{Cursor, Loader, LoaderConfig, Mixture};
 use stpi_data::rlds::{RldsConfig, RldsDataset};
 use stpi_data::sample::SampleConfig;
 use stpi_data::scannet::{ScanNetConfig, ScanNetDataset};
-use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource};
+use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource};
 use stpi_data::subtasks::SubtaskMode;
 
 fn datasets() -> PathBuf {
@@ -44,7 +44,8 @@ fn scannet() -> Arc<dyn SampleSource> {
         descriptions: "ScanRefer_filtered_val.json".into(),
         ..ScanNetConfig::default()
     };
-    Arc::new(ScanNetDataset::open(&datasets().join("scannet"), config).unwrap())
+    let dataset = ScanNetDataset::open(&datasets().join("scannet"), config).unwrap();
+    Arc::new(ScanNetSource::open(dataset))
 }
 
 fn sample_config() -> SampleConfig {

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 
 use stpi_data::depth::{DepthEncoding, frames_depth};
 use stpi_data::episode::DepthSource;
-use stpi_data::sample::SampleConfig;
+use stpi_data::sample::{Sample, SampleConfig, assemble_scene};
 use stpi_data::scannet::{ScanNetConfig, ScanNetDataset};
+use stpi_data::source::{SampleSource, ScanNetSource};
 use stpi_data::{EpisodeKey, Location};
 
 fn root() -> PathBuf {
@@ -19,6 +20,10 @@ fn open() -> ScanNetDataset {
         ..ScanNetConfig::default()
     };
     ScanNetDataset::open(&root(), config).unwrap()
+}
+
+fn sample(source: &ScanNetSource, i: usize, config: &SampleConfig) -> Sample {
+    source.sample(i, config).unwrap().0
 }
 
 fn close(a: [f64; 3], b: [f64; 3]) -> bool {
@@ -79,7 +84,7 @@ fn non_finite_poses_are_skipped_and_boxes_go_to_camera_frame() {
 
 #[test]
 fn samples_cover_visible_described_objects() {
-    let ds = open();
+    let ds = ScanNetSource::open(open());
     // chair ×2 descriptions and table ×1, each seen from both valid frames; the wall has none.
     assert_eq!(ds.samples.len(), 6);
     assert_eq!(ds.unused_descriptions, [3]);
@@ -90,7 +95,7 @@ fn samples_cover_visible_described_objects() {
         horizon: 4,
         action_dim: 32,
     };
-    let s = ds.sample(1, &config).unwrap();
+    let s = sample(&ds, 1, &config);
     assert_eq!(s.episode, EpisodeKey::Name("scene0000_00".into()));
     assert_eq!(
         s.instruction,
@@ -115,7 +120,8 @@ fn samples_cover_visible_described_objects() {
 
 #[test]
 fn the_table_target_is_its_vertex_box_and_errors_name_frame_numbers() {
-    let ds = open();
+    let source = ScanNetSource::open(open());
+    let ds = &source.dataset;
     let config = SampleConfig {
         window: 1,
         stride: 1,
@@ -124,7 +130,7 @@ fn the_table_target_is_its_vertex_box_and_errors_name_frame_numbers() {
         action_dim: 32,
     };
     // Samples 4 and 5: the table description from positions 0 and 1 (frames 0 and 2).
-    let s = ds.sample(4, &config).unwrap();
+    let s = sample(&source, 4, &config);
     assert_eq!(s.prompts[0].description, ds.descriptions[2].description);
     let want = [2.25, 0.25, 3.5, 2.5, 0.5, 1.0];
     for (got, want) in s.prompts[0].spatial.iter().zip(want) {
@@ -132,16 +138,14 @@ fn the_table_target_is_its_vertex_box_and_errors_name_frame_numbers() {
     }
     let scene = &ds.scenes["scene0000_00"];
     let wall = &ds.descriptions[3];
-    let e = scene
-        .sample(wall, 1, ds.config.fps, &config)
+    let e = assemble_scene(scene, wall, 1, ds.config.fps, &config)
         .unwrap_err()
         .to_string();
     assert!(
         e.contains("episode \"scene0000_00\", frame 2, field `object_id`"),
         "{e}"
     );
-    let e = scene
-        .sample(wall, 2, ds.config.fps, &config)
+    let e = assemble_scene(scene, wall, 2, ds.config.fps, &config)
         .unwrap_err()
         .to_string();
     assert!(
