@@ -17,12 +17,13 @@ Run: /work/venvs/lerobot/bin/python scripts/data/make_droid_rlds.py   (needs num
 """
 import io
 import json
-import math
 import pathlib
 import struct
 
 import numpy as np
 from PIL import Image
+
+import motion
 
 ROOT = pathlib.Path(__file__).resolve().parents[2] / "datasets"
 OUT = ROOT / "droid_rlds" / "droid" / "1.0.1"
@@ -155,13 +156,11 @@ def jpeg(step, view):
     return buf.getvalue()
 
 
-def episode(file_path, instruction, steps, x0, yaw0):
-    # Hand-checkable motion: +1 cm in x and +0.05 rad of yaw per step; roll pi (gripper down).
-    cart = []
-    for i in range(steps):
-        cart += [x0 + 0.01 * i, 0.1, 0.3, math.pi, 0.0, yaw0 + 0.05 * i]
-    grip = [0.0 if i < steps // 2 else 1.0 for i in range(steps)]
-    joints = [0.1 * j for _ in range(steps) for j in range(7)]
+def episode(e, file_path, instruction, steps, x0, yaw0):
+    # Hand-checkable motion (motion.py): yaw rate 0.05 rad per step, roll pi (gripper down).
+    cart = [v for i in range(steps) for v in motion.pose(e, i, x0=x0, y0=0.1, yaw0=yaw0, rate=0.05)]
+    grip = [motion.gripper(i, steps) for i in range(steps)]
+    joints = [v for i in range(steps) for v in motion.joints(i)]
     views = ["exterior_image_1_left", "exterior_image_2_left", "wrist_image_left"]
     f = {
         "episode_metadata/file_path": feature_bytes_list([file_path.encode()]),
@@ -211,7 +210,7 @@ SUBTASKS = [
 
 
 def main():
-    records = [episode(*e) for e in EPISODES]
+    records = [episode(e, *ep) for e, ep in enumerate(EPISODES)]
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / SHARD).write_bytes(b"".join(record(r) for r in records))
     (OUT / "features.json").write_text(json.dumps(features_json(), indent=1) + "\n")

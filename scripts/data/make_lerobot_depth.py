@@ -36,6 +36,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
+import motion
+
 ROOT = pathlib.Path(__file__).resolve().parents[2] / "datasets" / "lerobot_v30_depth"
 FPS = 10
 SIDE = 64  # SVT-AV1 rejects frames under 64 px
@@ -95,8 +97,8 @@ def main():
     front, codes, episodes, start = [], [], [], 0
     for e, (task, n) in enumerate(EPISODES):
         for f in range(n):
-            rows["observation.ee_pose"].append([0.4 + 0.01 * f, 0.0, 0.3, math.pi, 0.0, 0.1 * f])
-            rows["observation.gripper_position"].append(0.0 if f < n // 2 else 1.0)
+            rows["observation.ee_pose"].append(motion.pose(e, f))
+            rows["observation.gripper_position"].append(motion.gripper(f, n))
             rows[WRIST].append({"bytes": png(colour(e, f)[::-1].copy()), "path": None})
             rows[WRIST_DEPTH].append({"bytes": png(wrist_depth_mm(e, f)), "path": None})
             rows["timestamp"].append(f / FPS)

@@ -6,13 +6,13 @@ keys follow LeRobot's DROID port. Adds a DROID-ST sidecar keyed by episode_index
 bad-input datasets under datasets/bad/ that the tests and `stpi-data check` use.
 
 Two episodes at 15 fps: 6 frames ("put the marker in the cup") and 5 ("wipe the table"); the
-end effector moves +1 cm in x and +0.05 rad in yaw per frame, roll pi; a yellow bar moves
-6 px per frame in the exterior camera.
+end effector follows `motion.py` (varying velocity per episode and dimension, yaw rate
+0.05 rad per frame from (0.40, 0.1, 0.3), roll pi; the gripper closes and opens again); a yellow
+bar moves 6 px per frame in the exterior camera.
 
 Run: /work/venvs/lerobot/bin/python scripts/data/make_lerobot_v21.py   (lerobot==0.4.4 venv)
 """
 import json
-import math
 import pathlib
 import shutil
 import tempfile
@@ -22,6 +22,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 from lerobot.datasets.video_utils import encode_video_frames
+
+import motion
 
 DATASETS = pathlib.Path(__file__).resolve().parents[2] / "datasets"
 ROOT = DATASETS / "lerobot_v21_droid"
@@ -77,9 +79,9 @@ SUBTASKS = [
 
 
 def columns(ep, task, n, first_index):
-    cart = [[0.40 + 0.01 * i, 0.1, 0.3, math.pi, 0.0, 0.05 * i] for i in range(n)]
-    grip = [0.0 if i < n // 2 else 1.0 for i in range(n)]
-    joints = [[0.1 * j for j in range(7)] for _ in range(n)]
+    cart = [motion.pose(ep, i, x0=0.40, y0=0.1, rate=0.05) for i in range(n)]
+    grip = [motion.gripper(i, n) for i in range(n)]
+    joints = [motion.joints(i) for i in range(n)]
     return {
         "observation.state.cartesian_position": pa.array(cart, pa.list_(pa.float32(), 6)),
         "observation.state.gripper_position": pa.array(grip, pa.float32()),

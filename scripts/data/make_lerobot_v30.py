@@ -6,19 +6,21 @@ stats.json, two AV1 (libsvtav1) camera videos and one `image` feature stored as 
 parquet. Then adds the STAR sub-task sidecar `meta/subtasks.jsonl` (SPEC 5.1).
 
 Two episodes: 8 frames ("... fast") and 6 frames ("... slowly") at 10 fps. The end effector
-moves +1 cm in x and +0.1 rad in yaw per frame from (0.4, 0, 0.3), roll pi; the gripper closes
-half-way. Cameras show a bar that moves with the frame index.
+follows `motion.py` from (0.4, 0, 0.3) with a yaw rate of 0.1 rad per frame, roll pi: varying
+velocity per episode and dimension, the gripper closing and opening again. Cameras show a bar
+that moves with the frame index.
 
 Run: /work/venvs/lerobot/bin/python scripts/data/make_lerobot_v30.py
      (venv: pip install lerobot==0.4.4; it brings PyAV with libsvtav1)
 """
 import json
-import math
 import pathlib
 import shutil
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+import motion
 
 ROOT = pathlib.Path(__file__).resolve().parents[2] / "datasets" / "lerobot_v30_star"
 FPS = 10
@@ -70,15 +72,15 @@ def main():
         shutil.rmtree(ROOT)
     ds = LeRobotDataset.create(repo_id="stpi/star_fixture", fps=FPS, features=FEATURES,
                                root=ROOT, robot_type="franka_fr3", use_videos=True)
-    for task, n in EPISODES:
+    for e, (task, n) in enumerate(EPISODES):
         for i in range(n):
-            grip = 0.0 if i < n // 2 else 1.0
-            ee = [0.4 + 0.01 * i, 0.0, 0.3, math.pi, 0.0, 0.1 * i]
+            grip = motion.gripper(i, n)
+            ee = motion.pose(e, i)
             ds.add_frame({
                 "observation.images.exterior": frame(i, n, 0),
                 "observation.images.wrist": frame(i, n, 1),
                 "observation.images.top": frame(i, n, 2)[::2, ::2].copy(),
-                "observation.state": np.array([0.1 * j for j in range(7)] + [grip], np.float32),
+                "observation.state": np.array(motion.joints(i) + [grip], np.float32),
                 "observation.ee_pose": np.array(ee, np.float32),
                 "observation.gripper_position": np.array([grip], np.float32),
                 "action": np.zeros(7, np.float32),

@@ -214,8 +214,8 @@ fn sample_needs_the_sidecar_unless_sub_tasks_are_whole_episodes() {
 #[test]
 fn sample_reads_the_gripper_inside_a_vector_feature() {
     let dir = scratch("elements");
-    // observation.state[6] is the measured gripper: 0 until frame 4 of episode 0; action[6],
-    // the command, closes a frame earlier.
+    // observation.state[6] is the measured gripper, sin²(πi/8) in episode 0 (fully closed at
+    // frame 4); action[6], the command, leads it by a frame.
     let measured = |reference: &str| {
         let lines = format!(
             "subtasks = \"episode\"\n[sources.features]\nee_pose = \"observation.state[0:6]\"\n\
@@ -227,11 +227,12 @@ fn sample_reads_the_gripper_inside_a_vector_feature() {
     let by_name = measured("observation.state[gripper]");
     assert_eq!(by_index["actions"], by_name["actions"]);
     // Step 0 at frame 2 takes frame 3's gripper, step 1 frame 4's.
-    assert_eq!(gripper_action(&by_index, 0), 0.0);
+    let g3 = (3.0 * std::f64::consts::PI / 8.0).sin().powi(2);
+    assert!((gripper_action(&by_index, 0) - g3).abs() < 1e-6);
     assert_eq!(gripper_action(&by_index, 1), 1.0);
-    // Δx: +1 cm per frame from the pose slice.
+    // Δx from the pose slice: 0.01 + 0.001·(2·2 + 1) (scripts/data/motion.py).
     let dx = by_index["actions"]["values"][0].as_f64().unwrap();
-    assert!((dx - 0.01).abs() < 1e-5, "{dx}");
+    assert!((dx - 0.015).abs() < 1e-5, "{dx}");
 
     let guessed = sample_json(&config(&dir, &generic(), "subtasks = \"episode\""), 2);
     assert_eq!(gripper_action(&guessed, 0), 1.0);

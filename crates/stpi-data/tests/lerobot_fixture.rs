@@ -1,14 +1,19 @@
 //! The LeRobot fixtures read end to end: v3.0 written by `lerobot==0.4.4`
 //! (`scripts/data/make_lerobot_v30.py`), v2.1 (`scripts/data/make_lerobot_v21.py`) and a v3.0
-//! dataset shaped like most published ones (`scripts/data/make_lerobot_v30_generic.py`).
+//! dataset shaped like most published ones (`scripts/data/make_lerobot_v30_generic.py`); and
+//! the varied motion every robot fixture records (`scripts/data/motion.py`), RLDS's included.
 
 use std::path::PathBuf;
 
+use indicatif::ProgressBar;
+use stpi_data::actions::action_at;
 use stpi_data::episode::Episode;
 use stpi_data::image_io::{RgbImage, frames_rgb};
 use stpi_data::lerobot::info::Version;
 use stpi_data::lerobot::table::{Table, as_i64};
 use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
+use stpi_data::normalize::{Columns, DimStats, gather_actions};
+use stpi_data::rlds::{RldsConfig, RldsDataset};
 use stpi_data::sample::{SampleConfig, assemble};
 use stpi_data::sidecar::SubtaskSidecar;
 use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource};
@@ -71,12 +76,13 @@ fn v30_metadata_written_by_lerobot() {
             "pick up the red block and place it in the bowl slowly"
         ]
     );
+    // The largest x is episode 0's last frame: 0.4 + 0.01·7 + 0.001·7² (scripts/data/motion.py).
     let stats = ds.stats().unwrap().unwrap();
     assert_eq!(
         stats["observation.ee_pose"]["max"][0]
             .as_f64()
             .map(|v| v as f32),
-        Some(0.47)
+        Some(0.519)
     );
 }
 
@@ -109,8 +115,10 @@ fn v30_episode_rows_videos_and_images() {
         ep.instruction
     );
     assert!((ep.timestamps[5] - 0.5).abs() < 1e-6);
-    assert!((ep.ee_poses[5].position[0] - 0.45).abs() < 1e-6);
-    assert_eq!(ep.gripper, [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
+    // scripts/data/motion.py for episode 1 (s = 2): x = 0.4 + 0.01·5 + 0.001·2·5² = 0.5 and
+    // g = sin²(πi/6), which f32 stores exactly.
+    assert!((ep.ee_poses[5].position[0] - 0.5).abs() < 1e-6);
+    assert_eq!(ep.gripper, [0.0, 0.25, 0.75, 1.0, 0.75, 0.25]);
     // Both cameras share one MP4 per key with episode 0 before it: frames 0, 3, 5 of this
     // episode are at 0.8 s, 1.1 s and 1.3 s of the file.
     for view in 0..2 {
@@ -150,7 +158,19 @@ fn v30_star_sample_from_the_sidecar() {
     );
     assert!((s.prompts[1].duration_s - 0.4).abs() < 1e-6);
     assert_eq!(s.actions.step_mask, [true, false, false]);
-    let want = [0.01, 0.0, 0.0, 0.0, 0.0, 0.1, 1.0, 0.1];
+    // Frame 4 → 5 of episode 0 (s = 1) in scripts/data/motion.py: Δx = 0.01 + 0.001·9,
+    // Δy = 0.02 (sin 2.5 − sin 2), Δz = 0.004 − 0.0005·9, Δθ = Rz(0.1 + 0.01·9) as roll π and
+    // pitch 0 stay, g = sin²(5π/8), Δt = 0.1 s.
+    let want = [
+        0.019,
+        0.02 * (2.5f32.sin() - 2f32.sin()),
+        -0.0005,
+        0.0,
+        0.0,
+        0.19,
+        (5.0 * std::f32::consts::PI / 8.0).sin().powi(2),
+        0.1,
+    ];
     for (got, want) in s.actions.values[..8].iter().zip(want) {
         assert!((got - want).abs() < 1e-5, "{:?}", &s.actions.values[..8]);
     }
@@ -215,9 +235,10 @@ fn generic_roles_are_guessed_from_names() {
         ["observation.images.front", "observation.images.wrist"]
     );
     let ep = ds.read_episode(1).unwrap();
-    assert!((ep.ee_poses[5].position[0] - 0.45).abs() < 1e-6);
-    // The command (action[6]) closes a frame before the measurement (observation.state[6]).
-    assert_eq!(ep.gripper, [0.0, 0.0, 1.0, 1.0, 1.0, 1.0]);
+    assert!((ep.ee_poses[5].position[0] - 0.5).abs() < 1e-6);
+    // The command (action[6]) leads the measurement (observation.state[6], STAR's
+    // sin²(πi/6)) by a frame; the last frame repeats its own.
+    assert_eq!(ep.gripper, [0.25, 0.75, 1.0, 0.75, 0.25, 0.25]);
     let measured = LeRobotConfig {
         gripper: Some("observation.state[gripper]".into()),
         ..LeRobotConfig::default()
@@ -226,7 +247,7 @@ fn generic_roles_are_guessed_from_names() {
         .unwrap()
         .read_episode(1)
         .unwrap();
-    assert_eq!(ep.gripper, [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
+    assert_eq!(ep.gripper, [0.0, 0.25, 0.75, 1.0, 0.75, 0.25]);
 }
 
 #[test]
@@ -250,4 +271,47 @@ fn generic_episodes_are_whole_sub_tasks_without_a_sidecar() {
             .contains("meta/subtasks.jsonl: expected the sub-task sidecar"),
         "{e}"
     );
+}
+
+/// Quantile normalisation over a fixture's actions must not map an episode's actions to one
+/// value: if it did, the denormalised prediction would equal the recording whatever a model
+/// outputs, and `stpi-infer`'s path error could not tell a trained model from noise.
+#[test]
+fn normalised_fixture_actions_vary_within_an_episode() {
+    let rlds = RldsDataset::open(
+        &datasets().join("droid_rlds/droid/1.0.1"),
+        RldsConfig::default(),
+    )
+    .unwrap();
+    let refs = rlds.records().collect();
+    let v21 = LeRobotDataset::open(&datasets().join("lerobot_v21_droid"), v21_config()).unwrap();
+    let readers = [
+        ("lerobot_v30_star", EpisodeReader::LeRobot(open_v30())),
+        ("lerobot_v21_droid", EpisodeReader::LeRobot(v21)),
+        ("droid_rlds", EpisodeReader::Rlds(rlds, refs)),
+    ];
+    for (name, reader) in readers {
+        let source = EpisodeSource::open(reader, None, SubtaskMode::Sidecar).unwrap();
+        let mut columns = Columns::default();
+        gather_actions(&source, &ProgressBar::hidden(), &mut columns).unwrap();
+        let stats = DimStats::compute(columns);
+        // Only Δθx, Δθy (roll π and pitch 0 throughout) and Δt (a fixed frame rate) are
+        // constant; Δx, Δy, Δz, Δθz and the gripper move.
+        assert_eq!(stats.near_constant(), [3, 4, 7], "{name}: {stats:?}");
+        let episode = source.episode(0).unwrap();
+        let normalised: Vec<[f32; 8]> = (0..episode.len())
+            .filter_map(|i| action_at(&episode, i))
+            .map(|a| {
+                let mut x = a.map(|v| v as f32);
+                stats.quantile_normalize(&mut x);
+                x
+            })
+            .collect();
+        for d in [0, 1, 2, 5, 6] {
+            let values = normalised.iter().map(|x| x[d]);
+            let lo = values.clone().fold(f32::INFINITY, f32::min);
+            let hi = values.fold(f32::NEG_INFINITY, f32::max);
+            assert!(hi - lo > 0.5, "{name}: dim {d} spans only {lo}..{hi}");
+        }
+    }
 }

@@ -69,10 +69,21 @@ fn sidecar_keyed_by_file_path_drives_the_sample() {
     assert!(!s.prompts[2].valid);
     // Steps 2 and 3 are in "reach the marker" (frames 0..4); the chunk stops at its end.
     assert_eq!(s.actions.step_mask, [true, true, false, false]);
-    // The fixture moves +1 cm in x and +0.05 rad in yaw per step with roll π (gripper down),
-    // so R_{i+1} R_iᵀ = Rz(0.05); the gripper closes at frame 4 (step 3 reaches it).
+    // Step 2 → 3 of episode 0 (s = 1) in scripts/data/motion.py, yaw rate 0.05: Δx = 0.01 +
+    // 0.001·5, Δy = 0.02 (sin 1.5 − sin 1), Δz = 0.004 − 0.0005·5; roll π and pitch 0 stay, so
+    // R_{i+1} R_iᵀ = Rz(0.05 + 0.01·5); g = sin²(3π/8). The gripper is fully closed at frame 4
+    // (sin²(π/2)), which step 1 reaches.
     let row = |h: usize| &s.actions.values[h * 32..h * 32 + 8];
-    let want = [0.01, 0.0, 0.0, 0.0, 0.0, 0.05, 0.0, 1.0 / 15.0];
+    let want = [
+        0.015,
+        0.02 * (1.5f32.sin() - 1f32.sin()),
+        0.0015,
+        0.0,
+        0.0,
+        0.1,
+        (3.0 * std::f32::consts::PI / 8.0).sin().powi(2),
+        1.0 / 15.0,
+    ];
     for (got, want) in row(0).iter().zip(want) {
         assert!((got - want).abs() < 1e-5, "{:?}", row(0));
     }
