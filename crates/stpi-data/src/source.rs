@@ -2,7 +2,7 @@
 //! build sample i. One kind for episode data (LeRobot, RLDS — with their sub-task sidecar) and
 //! one for ScanNet; [`crate::sample`] decides what each sample holds.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use crate::episode::Episode;
@@ -18,7 +18,7 @@ use crate::subtasks::{SubtaskMode, read_sidecar, whole_episode};
 
 pub trait SampleSource: Send + Sync {
     /// The dataset's root, for messages.
-    fn root(&self) -> &std::path::Path;
+    fn root(&self) -> &Path;
     fn len(&self) -> usize;
     fn is_empty(&self) -> bool {
         self.len() == 0
@@ -36,7 +36,7 @@ pub enum EpisodeReader {
 }
 
 impl EpisodeReader {
-    pub fn root(&self) -> &std::path::Path {
+    pub fn root(&self) -> &Path {
         match self {
             EpisodeReader::LeRobot(d) => &d.root,
             EpisodeReader::Rlds(d, _) => &d.root,
@@ -164,7 +164,7 @@ impl EpisodeSource {
 }
 
 impl SampleSource for EpisodeSource {
-    fn root(&self) -> &std::path::Path {
+    fn root(&self) -> &Path {
         self.reader.root()
     }
 
@@ -173,13 +173,7 @@ impl SampleSource for EpisodeSource {
     }
 
     fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)> {
-        let &(pos, frame) = self.index.get(i).ok_or_else(|| {
-            DataError::invalid(
-                Location::at(self.root()),
-                format!("a sample index below {}", self.index.len()),
-                i.to_string(),
-            )
-        })?;
+        let (pos, frame) = entry(&self.index, i, self.root())?;
         let episode = self.episode(pos)?;
         let sample = assemble(&episode, &self.subtasks[pos], frame, config)?;
         Ok((sample, episode))
@@ -208,7 +202,7 @@ impl ScanNetSource {
 }
 
 impl SampleSource for ScanNetSource {
-    fn root(&self) -> &std::path::Path {
+    fn root(&self) -> &Path {
         &self.dataset.root
     }
 
@@ -217,13 +211,7 @@ impl SampleSource for ScanNetSource {
     }
 
     fn sample(&self, i: usize, config: &SampleConfig) -> Result<(Sample, Arc<Episode>)> {
-        let &(d, position) = self.samples.get(i).ok_or_else(|| {
-            DataError::invalid(
-                Location::at(self.root()),
-                format!("a sample index below {}", self.samples.len()),
-                i.to_string(),
-            )
-        })?;
+        let (d, position) = entry(&self.samples, i, self.root())?;
         let description = &self.dataset.descriptions[d];
         let scene = &self.dataset.scenes[&description.scene_id];
         let fps = self.dataset.config.fps;
@@ -233,4 +221,15 @@ impl SampleSource for ScanNetSource {
             Arc::new(scene.episode(fps, &description.description)),
         ))
     }
+}
+
+/// Entry `i` of a source's sample index.
+fn entry(index: &[(usize, usize)], i: usize, root: &Path) -> Result<(usize, usize)> {
+    index.get(i).copied().ok_or_else(|| {
+        DataError::invalid(
+            Location::at(root),
+            format!("a sample index below {}", index.len()),
+            i.to_string(),
+        )
+    })
 }

@@ -8,7 +8,7 @@ use std::path::Path;
 use parquet::record::Field;
 
 use super::roles::Slot;
-use super::table::{self, Table, cell_error};
+use super::table::{self, Table, int_cell};
 use super::{
     EPISODE_INDEX, EpisodeMeta, FRAME_INDEX, LeRobotDataset, TASK_INDEX, TIMESTAMP, depth_encoding,
 };
@@ -211,22 +211,10 @@ fn episode_rows<'t>(
     key: EpisodeKey,
     meta: &EpisodeMeta,
 ) -> Result<Rows<'t>> {
-    let (c_fi, c_ei) = (table.column(FRAME_INDEX)?, table.column(EPISODE_INDEX)?);
-    let int = |r: usize, c: usize, column: &str| {
-        table::as_i64(&table.rows[r][c]).ok_or_else(|| {
-            cell_error(
-                table,
-                r,
-                column,
-                "an integer",
-                table::describe(&table.rows[r][c]),
-            )
-        })
-    };
     let mut rows: Vec<(i64, &Vec<Field>)> = Vec::new();
     for (r, row) in table.rows.iter().enumerate() {
-        if u64::try_from(int(r, c_ei, EPISODE_INDEX)?) == Ok(meta.index) {
-            rows.push((int(r, c_fi, FRAME_INDEX)?, row));
+        if u64::try_from(int_cell(table, r, EPISODE_INDEX)?) == Ok(meta.index) {
+            rows.push((int_cell(table, r, FRAME_INDEX)?, row));
         }
     }
     rows.sort_by_key(|(fi, _)| *fi);
