@@ -9,10 +9,10 @@
 //! rounding in ffmpeg's time base cannot move it onto a neighbour.
 
 use std::io::Read;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 
 use super::VideoFile;
-use crate::error::{DataError, Result};
+use crate::error::{DataError, Location, Result};
 
 /// The pixel format ffmpeg is asked to write.
 #[derive(Debug, Clone, Copy)]
@@ -67,51 +67,11 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     let at = video.at();
-    let mut child = command.spawn().map_err(|e| {
-        let what = match output {
-            Output::Rgb24 => format!("video codec {:?}", video.codec),
-            Output::Gray12 => format!("depth video ({:?})", video.codec),
-        };
-        let found = if e.kind() == std::io::ErrorKind::NotFound {
-            "was not found".to_string()
-        } else {
-            format!("could not be started ({e})")
-        };
-        DataError::Unsupported {
-            at: Box::new(at.clone().field("codec")),
-            what,
-            hint: format!(
-                " without ffmpeg, and {program:?} {found}: install it (`apt install ffmpeg`) or \
-                 set STPI_FFMPEG to its path; or re-encode colour video to AV1, which stpi decodes \
-                 itself: `ffmpeg -i in.mp4 -c:v libsvtav1 -pix_fmt yuv420p -g 2 -crf 30 out.mp4`"
-            ),
-        }
-    })?;
-    // Both pipes are drained at once: a broken stream can make ffmpeg write an error per frame,
-    // and a full stderr pipe would block it while we wait for stdout to end.
-    let stderr_pipe = child.stderr.take();
-    let errors = std::thread::spawn(move || {
-        let mut text = String::new();
-        if let Some(mut s) = stderr_pipe {
-            let _ = s.read_to_string(&mut text);
-        }
-        text
-    });
-    let mut raw = Vec::with_capacity(frame_bytes * count);
-    let read = child.stdout.take().map(|mut s| s.read_to_end(&mut raw));
-    let stderr = errors.join().unwrap_or_default();
-    let status = child.wait().map_err(|e| DataError::io(at.clone(), e))?;
-    if let Some(Err(e)) = read {
-        return Err(DataError::io(at, e));
-    }
+    let child = command
+        .spawn()
+        .map_err(|e| not_started(video, output, &program, &e))?;
+    let (raw, stderr) = run(child, &at, frame_bytes * count)?;
     let message = stderr.trim();
-    if !status.success() {
-        return Err(DataError::malformed(
-            at,
-            "video",
-            format!("ffmpeg failed ({status}): {message}"),
-        ));
-    }
     if raw.len() != frame_bytes * count {
         return Err(DataError::malformed(
             at,
@@ -135,4 +95,60 @@ pub(super) fn decode(video: &VideoFile, shown: &[usize], output: Output) -> Resu
         .iter()
         .map(|&s| raw[(s - first) * frame_bytes..(s - first + 1) * frame_bytes].to_vec())
         .collect())
+}
+
+/// Why ffmpeg could not be started, and what to do instead.
+fn not_started(
+    video: &VideoFile,
+    output: Output,
+    program: &std::ffi::OsStr,
+    e: &std::io::Error,
+) -> DataError {
+    let what = match output {
+        Output::Rgb24 => format!("video codec {:?}", video.codec),
+        Output::Gray12 => format!("depth video ({:?})", video.codec),
+    };
+    let found = if e.kind() == std::io::ErrorKind::NotFound {
+        "was not found".to_string()
+    } else {
+        format!("could not be started ({e})")
+    };
+    DataError::Unsupported {
+        at: Box::new(video.at().field("codec")),
+        what,
+        hint: format!(
+            " without ffmpeg, and {program:?} {found}: install it (`apt install ffmpeg`) or \
+             set STPI_FFMPEG to its path; or re-encode colour video to AV1, which stpi decodes \
+             itself: `ffmpeg -i in.mp4 -c:v libsvtav1 -pix_fmt yuv420p -g 2 -crf 30 out.mp4`"
+        ),
+    }
+}
+
+/// Waits for ffmpeg: its stdout (about `expected` bytes) and its stderr, or its failure.
+fn run(mut child: Child, at: &Location, expected: usize) -> Result<(Vec<u8>, String)> {
+    // Both pipes are drained at once: a broken stream can make ffmpeg write an error per frame,
+    // and a full stderr pipe would block it while we wait for stdout to end.
+    let stderr_pipe = child.stderr.take();
+    let errors = std::thread::spawn(move || {
+        let mut text = String::new();
+        if let Some(mut s) = stderr_pipe {
+            let _ = s.read_to_string(&mut text);
+        }
+        text
+    });
+    let mut raw = Vec::with_capacity(expected);
+    let read = child.stdout.take().map(|mut s| s.read_to_end(&mut raw));
+    let stderr = errors.join().unwrap_or_default();
+    let status = child.wait().map_err(|e| DataError::io(at.clone(), e))?;
+    if let Some(Err(e)) = read {
+        return Err(DataError::io(at.clone(), e));
+    }
+    if !status.success() {
+        return Err(DataError::malformed(
+            at.clone(),
+            "video",
+            format!("ffmpeg failed ({status}): {}", stderr.trim()),
+        ));
+    }
+    Ok((raw, stderr))
 }
