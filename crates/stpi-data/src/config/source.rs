@@ -11,7 +11,7 @@ use crate::error::{DataError, Location, Result};
 use crate::lerobot::{LeRobotConfig, LeRobotDataset};
 use crate::rlds::{RldsConfig, RldsDataset};
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
-use crate::source::{EpisodeReader, EpisodeSource, SampleSource};
+use crate::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource};
 use crate::subtasks::SubtaskMode;
 
 fn one() -> f64 {
@@ -127,7 +127,8 @@ impl SourceConfig {
 
     pub fn open(&self) -> Result<Arc<dyn SampleSource>> {
         if let SourceConfig::Scannet { path, layout, .. } = self {
-            return Ok(Arc::new(ScanNetDataset::open(path, layout.clone())?));
+            let dataset = ScanNetDataset::open(path, layout.clone())?;
+            return Ok(Arc::new(ScanNetSource::open(dataset)));
         }
         match self.open_episodes()? {
             Some(source) => Ok(Arc::new(source)),
