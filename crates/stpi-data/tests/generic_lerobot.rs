@@ -142,7 +142,7 @@ fn check_with_a_config_makes_every_gap_a_problem() {
     assert!(stdout.contains("2 problem(s)"), "{stdout}");
     assert!(
         stdout.contains(
-            "info.json, field `[sources.features] gripper`: expected one float per frame"
+            "info.json, field `[data.sources.features] gripper`: expected one float per frame"
         ),
         "{stdout}"
     );

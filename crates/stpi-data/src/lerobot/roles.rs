@@ -49,7 +49,7 @@ impl Gap {
     /// The error `open` gives when a gap must be filled (samples, training, `check --config`).
     pub fn into_error(self, info_path: &Path) -> DataError {
         DataError::invalid(
-            Location::at(info_path).field(format!("[sources.features] {}", self.role)),
+            Location::at(info_path).field(format!("[data.sources.features] {}", self.role)),
             self.expected,
             self.found,
         )
