@@ -224,7 +224,10 @@ fn check_rollout(report: &Value, episode_frames: usize) {
         predicted[0], recorded[0],
         "the path starts at the recorded pose"
     );
-    in_range(&tr["mean_error_m"], "mean_error_m", 0.0, 10.0);
+    // The fixtures' actions vary within an episode, so a model trained for 8 smoke steps is
+    // centimetres off (46 mm when measured). A path error near 0 would mean the predicted
+    // actions were not the model's: a denormalisation that maps everything onto the recording.
+    in_range(&tr["mean_error_m"], "mean_error_m", 1e-3, 10.0);
 }
 
 #[test]
