@@ -11,15 +11,12 @@ use std::sync::OnceLock;
 use serde_json::Value;
 use stpi_train::checkpoint;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+mod support;
+
+use support::{root, text};
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("stpi-infer-eval-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    support::scratch("infer-eval", name)
 }
 
 fn run(binary: &str, args: &[&str]) -> Output {
@@ -28,10 +25,6 @@ fn run(binary: &str, args: &[&str]) -> Output {
         .current_dir(root())
         .output()
         .unwrap()
-}
-
-fn text(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr)
 }
 
 fn ok(binary: &str, args: &[&str]) -> String {

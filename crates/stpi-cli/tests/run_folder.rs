@@ -10,19 +10,12 @@ use std::process::{Command, Output};
 use stpi_train::checkpoint::{self, LATEST};
 use stpi_train::metrics::{self, StepMetrics};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+mod support;
+
+use support::{root, text};
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("stpi-run-folder-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn text(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr)
+    support::scratch("run-folder", name)
 }
 
 /// `stpi-train --config <config> --run-dir <run> …`, run through `sh` so that a test can set
