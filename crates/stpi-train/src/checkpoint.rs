@@ -38,7 +38,6 @@ pub const PAUSE_ENV: &str = "STPI_TEST_PAUSE_CHECKPOINT_AFTER";
 #[serde(deny_unknown_fields)]
 pub struct TrainerState {
     pub format: u32,
-    #[serde(with = "stage_text")]
     pub stage: StageNumber,
     /// Index into the config's `[[phases]]` of the phase the next step belongs to.
     pub phase: usize,
@@ -58,21 +57,6 @@ pub struct TrainerState {
 }
 
 pub const FORMAT: u32 = 1;
-
-/// The stage in `trainer.json` as the config spells it (`"1"`), the text every checkpoint holds.
-mod stage_text {
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    use crate::stage::StageNumber;
-
-    pub fn serialize<S: Serializer>(stage: &StageNumber, out: S) -> Result<S::Ok, S::Error> {
-        out.collect_str(stage)
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(input: D) -> Result<StageNumber, D::Error> {
-        StageNumber::parse(&String::deserialize(input)?).map_err(serde::de::Error::custom)
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {

@@ -4,6 +4,8 @@
 
 use std::fmt;
 
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
 use stpi_losses::LossWeights;
 use stpi_model::groups::Group;
 
@@ -97,7 +99,7 @@ impl fmt::Display for Stage {
     }
 }
 
-/// A stage as `--stage` names it.
+/// A stage as the config's `stage`, `--stage` and `trainer.json` name it: `"1"`, `"2"` or `"3"`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StageNumber {
     One,
@@ -132,5 +134,34 @@ impl fmt::Display for StageNumber {
             StageNumber::Two => "2",
             StageNumber::Three => "3",
         })
+    }
+}
+
+impl Serialize for StageNumber {
+    fn serialize<S: Serializer>(&self, out: S) -> Result<S::Ok, S::Error> {
+        out.collect_str(self)
+    }
+}
+
+/// Reads `"2"`, and also a bare `2`, which TOML users write as often.
+impl<'de> Deserialize<'de> for StageNumber {
+    fn deserialize<D: Deserializer<'de>>(input: D) -> Result<Self, D::Error> {
+        struct Text;
+        impl serde::de::Visitor<'_> for Text {
+            type Value = StageNumber;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str("the stage: \"1\", \"2\" or \"3\"")
+            }
+            fn visit_str<E: serde::de::Error>(self, text: &str) -> Result<StageNumber, E> {
+                StageNumber::parse(text).map_err(E::custom)
+            }
+            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<StageNumber, E> {
+                self.visit_str(&n.to_string())
+            }
+            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<StageNumber, E> {
+                self.visit_str(&n.to_string())
+            }
+        }
+        input.deserialize_any(Text)
     }
 }

@@ -13,11 +13,13 @@ use stpi_model::lora::LoraConfig;
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::StPiConfig;
 
+use crate::stage::StageNumber;
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// `1`, `2` or `3` (SPEC §6); stage 2 runs its phases 2a and 2b in order.
-    pub stage: String,
+    pub stage: StageNumber,
     /// Seeds the model initialisation, the data order, the flow times and the noise.
     #[serde(default)]
     pub seed: u64,

@@ -35,7 +35,7 @@ pub struct Phase {
 impl LoadedConfig {
     /// The stage, checked against the one asked for (the binary's `--stage`) when both are given.
     pub fn stage(&self, asked: Option<StageNumber>) -> Result<StageNumber, ConfigError> {
-        let stage = StageNumber::parse(&self.config.stage).map_err(|e| self.error("stage", e))?;
+        let stage = self.config.stage;
         if let Some(asked) = asked
             && asked != stage
         {
