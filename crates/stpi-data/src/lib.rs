@@ -1,6 +1,8 @@
 //! Readers for the ST-π training data in the formats it is published in, and the assembly of
 //! SPEC §5.2 training samples from them. Readers know formats, not models: everything here is
-//! plain Rust data; the trainer turns it into tensors.
+//! plain Rust data; the trainer turns it into tensors. The crate depends on `stpi-config` (the
+//! config layering and the sample shape) and on format crates only; it must not depend on Burn,
+//! `stpi-model` or `stpi-train`, so that a data problem can be found without building a model.
 //!
 //! Data flows reader → [`episode::Episode`] (or ScanNet scene) → [`sample::Sample`] →
 //! [`loader::Batch`]:

@@ -1,5 +1,6 @@
 //! The ST-π training losses (SPEC §4), as functions of tensors and masks: they know nothing of
-//! the model, so each can be tested against reference numbers on its own.
+//! the model, so each can be tested against reference numbers on its own. The crate depends on
+//! Burn and rand only and must not depend on any other stpi crate.
 //!
 //! - [`caption_cross_entropy`] (L_LM) and [`caption_token_accuracy`] for the sub-task captions,
 //! - [`spatial_l1`] (L_s) and [`temporal_l1`] (L_τ) for the regression heads,

@@ -1,6 +1,11 @@
-//! The ST-π network in Burn: the pretrained building blocks (Gemma, SigLIP, DINOv2 with
-//! registers, PaliGemma, π0.5's joint two-expert stack) and the import of their published
-//! checkpoints.
+//! The ST-π network in Burn. This crate owns the pretrained building blocks (Gemma, SigLIP,
+//! DINOv2 with registers, PaliGemma, π0.5's joint two-expert stack), the ST-π parts built on
+//! them (the time encoder, 4D fusion, the action prompts and their mask, the heads, the
+//! dual-generator expert and the flow sampler), the parameter groups the recipe freezes by,
+//! LoRA, and the import and export of published checkpoints. It knows tensors, not files of
+//! data or runs: it depends on Burn, on `stpi-kernels` for its fused CPU ops (called without
+//! naming a backend) and on `stpi-config` for the sample shape of its presets, and must not
+//! depend on `stpi-data`, `stpi-losses` or `stpi-train` (tests may use them).
 
 pub mod attention;
 pub mod dinov2;
