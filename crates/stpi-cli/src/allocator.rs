@@ -2,10 +2,9 @@
 //!
 //! A training step allocates every op's result afresh, hundreds of megabytes per step at the
 //! mid-size config. glibc returns large blocks to the kernel on free, so each step maps them
-//! again and the kernel zeroes every page: about 17 % of a mid-size CPU step went to
-//! `clear_page_erms` (docs/performance.md). mimalloc with purging off reuses freed pages
-//! instead: page faults fall from ~300 k to ~2 k per run and the step from 4.66–5.32 s to
-//! 4.20–4.63 s, at the cost of a peak RSS that stays at its high-water mark (+20 % here).
+//! again and the kernel zeroes every page. mimalloc with purging off reuses freed pages
+//! instead, at the cost of a peak RSS that stays at its high-water mark (the measurements are
+//! in docs/performance.md, "What changed").
 
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
