@@ -17,10 +17,10 @@ use stpi_data::actions::{ACTION_REAL_DIM, ActionChunk, action_at};
 use stpi_data::episode::Episode;
 use stpi_data::error::EpisodeKey;
 use stpi_data::loader::{Batch, Cursor, LoadedSample, load_window};
-use stpi_data::plot::{Path3, plot_paths};
 use stpi_data::sample::{PromptTarget, Sample, SampleConfig, assemble, current_subtask};
 use stpi_data::sidecar::Subtask;
 use stpi_model::flow::sample_actions;
+use stpi_plot::{Path3, PlotError, plot_paths, write_png};
 
 use crate::policy::{Policy, decode_greedy, to_vec};
 use crate::train::TrainError;
@@ -382,7 +382,7 @@ fn distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 }
 
 /// The predicted against the recorded end-effector path, top and side view.
-pub fn plot_rollout(report: &RolloutReport, path: &Path) -> stpi_data::Result<()> {
+pub fn plot_rollout(report: &RolloutReport, path: &Path) -> Result<(), PlotError> {
     let title = format!(
         "episode {} of {} ({} plans, T = {}): end-effector path",
         report.episode,
@@ -390,8 +390,7 @@ pub fn plot_rollout(report: &RolloutReport, path: &Path) -> stpi_data::Result<()
         report.plans.len(),
         report.sampler_steps
     );
-    plot_paths(
-        path,
+    let image = plot_paths(
         &title,
         &[
             Path3 {
@@ -403,7 +402,8 @@ pub fn plot_rollout(report: &RolloutReport, path: &Path) -> stpi_data::Result<()
                 points: report.trajectory.predicted.clone(),
             },
         ],
-    )
+    )?;
+    write_png(path, &image)
 }
 
 /// One line per plan for the terminal.

@@ -5,9 +5,10 @@
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
 //!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
 //!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
-//!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`table`] (the
-//!   per-group parameter table), [`trained`] (a checkpoint opened as a model), [`memory`] (what
-//!   a micro-batch needs at least), [`signals`] (Ctrl-C and SIGTERM: save, then stop);
+//!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
+//!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
+//!   opened as a model), [`memory`] (what a micro-batch needs at least), [`signals`] (Ctrl-C
+//!   and SIGTERM: save, then stop);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
 //!   decoding, action denormalisation), [`infer`] (the rolling-horizon rollout of
 //!   `stpi-infer`), [`eval`] (the dataset metrics of `stpi-eval`);
@@ -23,6 +24,7 @@ pub mod convert;
 pub mod device;
 pub mod eval;
 pub mod infer;
+pub mod loss_plot;
 pub mod memory;
 pub mod metrics;
 pub mod objective;

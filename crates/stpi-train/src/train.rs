@@ -70,6 +70,8 @@ pub enum TrainError {
     Model(#[from] stpi_model::ModelError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    LossPlot(#[from] crate::loss_plot::LossPlotError),
     #[error("{0}")]
     Refused(String),
     #[error("{}: {message}", path.display())]
@@ -200,8 +202,10 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
         );
     }
     let plot = run.run_dir.join("loss.png");
-    stpi_data::plot::plot_metrics(&metrics_path, &plot)?;
-    println!("loss curves: {}", plot.display());
+    match crate::loss_plot::plot_losses(&metrics_path, &plot)? {
+        true => println!("loss curves: {}", plot.display()),
+        false => println!("loss curves: none, no step logged a finite positive loss"),
+    }
     Ok(Outcome::Finished(
         last_saved.expect("the last step always saves"),
     ))
