@@ -14,14 +14,11 @@
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
 //!   [`config`] reads it all from TOML;
-//! - the `stpi-data` tool: [`check`], [`preview`] (contact sheets), plus `sample` and `stats`
-//!   in `main.rs`;
-//! - for the trainer: [`plot`] (loss curves from metrics.jsonl as a PNG);
-//! - `canvas` (private): the 5×7 bitmap font and pixel, text and line drawing that `preview`
-//!   and `plot` share.
+//! - the `stpi-data` tool: [`check`], [`preview`] (what a sample's contact sheet shows), plus
+//!   `sample` and `stats` in `main.rs`. Pictures are drawn by the binary with `stpi-plot`; this
+//!   library draws nothing and does not depend on it.
 
 pub mod actions;
-mod canvas;
 pub mod check;
 pub mod config;
 pub mod depth;
@@ -32,7 +29,6 @@ pub mod image_io;
 pub mod lerobot;
 pub mod loader;
 pub mod normalize;
-pub mod plot;
 pub mod ply;
 pub mod preprocess;
 pub mod preview;

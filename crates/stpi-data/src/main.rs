@@ -8,9 +8,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use stpi_data::check::{Mapping, check, detect};
 use stpi_data::config::DataConfig;
+use stpi_data::image_io::RgbImage;
 use stpi_data::loader::{LoaderConfig, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
-use stpi_data::preview::{render, write_png};
+use stpi_data::preview::Preview;
 use stpi_data::sample::SampleConfig;
 use stpi_data::source::SampleSource;
 use stpi_data::subtasks::SubtaskMode;
@@ -304,7 +305,13 @@ fn print_all(text: &str) {
     }
 }
 
-fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Result<(), DataError> {
+/// `preview`: the data library gathers the sheet's contents, stpi-plot draws them.
+fn run_preview(
+    path: &Path,
+    index: usize,
+    out: &Path,
+    tile: Option<u32>,
+) -> Result<(), Box<dyn std::error::Error>> {
     let is_config = path.extension().is_some_and(|e| e == "toml");
     let (mixture, sample_config, loader) = if is_config {
         let config = DataConfig::read(path)?;
@@ -327,11 +334,23 @@ fn run_preview(path: &Path, index: usize, out: &Path, tile: Option<u32>) -> Resu
             Location::at(path).field("--tile"),
             "a tile of at least 1 pixel",
             "0",
-        ));
+        )
+        .into());
     }
     let (source, i) = locate(&mixture, index, path)?;
-    let sheet = render(source, i, &sample_config, loader.views, tile)?;
-    write_png(out, &sheet)?;
+    let preview = Preview::load(source, i, &sample_config, loader.views, tile)?;
+    let picture = |img: RgbImage| stpi_plot::Image {
+        width: img.width,
+        height: img.height,
+        data: img.data,
+    };
+    let columns: Vec<Vec<stpi_plot::Image>> = preview
+        .tiles
+        .into_iter()
+        .map(|view| view.into_iter().map(picture).collect())
+        .collect();
+    let sheet = stpi_plot::contact_sheet(&preview.text, &preview.rows, &columns, tile);
+    stpi_plot::write_png(out, &sheet)?;
     println!("wrote {} ({}x{})", out.display(), sheet.width, sheet.height);
     Ok(())
 }
@@ -374,8 +393,10 @@ fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Check { dataset, config } => run_check(&dataset, config),
+    // Every command but `preview` fails with the data library's error; `preview` can also fail
+    // drawing or writing the picture.
+    let result: Result<bool, Box<dyn std::error::Error>> = match cli.command {
+        Command::Check { dataset, config } => run_check(&dataset, config).map_err(Into::into),
         Command::Sample {
             config,
             index,
@@ -393,8 +414,11 @@ fn main() -> ExitCode {
             })
             .transpose()
             .and_then(|slots| run_sample(&config, index, json, slots))
-            .map(|()| true),
-        Command::Stats { config, out } => run_stats(&config, &out).map(|()| true),
+            .map(|()| true)
+            .map_err(Into::into),
+        Command::Stats { config, out } => {
+            run_stats(&config, &out).map(|()| true).map_err(Into::into)
+        }
         Command::Preview {
             dataset,
             index,
