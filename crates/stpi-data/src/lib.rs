@@ -18,14 +18,11 @@
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
 //!   [`config`] reads it all from the `[data]` of a training or data config (one dialect,
 //!   layered by `stpi-config`, with the sample shape from `[model]`);
-//! - the `stpi-data` tool: [`check`], [`preview`] (contact sheets), plus `sample` and `stats`
-//!   in `main.rs`;
-//! - for the trainer: [`plot`] (loss curves from metrics.jsonl as a PNG);
-//! - `canvas` (private): the 5×7 bitmap font and pixel, text and line drawing that `preview`
-//!   and `plot` share.
+//! - the `stpi-data` tool: [`check`], [`preview`] (what a sample's contact sheet shows), plus
+//!   `sample` and `stats` in `main.rs`. Pictures are drawn by the binary with `stpi-plot`; this
+//!   library draws nothing and does not depend on it.
 
 pub mod actions;
-mod canvas;
 pub mod check;
 pub mod config;
 pub mod depth;
@@ -36,7 +33,6 @@ pub mod image_io;
 pub mod lerobot;
 pub mod loader;
 pub mod normalize;
-pub mod plot;
 pub mod ply;
 pub mod preprocess;
 pub mod preview;

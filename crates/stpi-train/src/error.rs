@@ -28,6 +28,8 @@ pub enum TrainError {
     OptimizerState(#[from] OptimizerStateError),
     #[error(transparent)]
     Loss(#[from] LossError),
+    #[error(transparent)]
+    LossPlot(#[from] crate::loss_plot::LossPlotError),
     #[error("{}: {message}", path.display())]
     Io { path: PathBuf, message: String },
 

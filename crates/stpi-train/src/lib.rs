@@ -10,9 +10,10 @@
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
 //!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
 //!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
-//!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`table`] (the
-//!   per-group parameter table), [`trained`] (a checkpoint opened as a model), [`memory`] (what
-//!   a micro-batch needs at least), [`signals`] (Ctrl-C and SIGTERM: save, then stop);
+//!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
+//!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
+//!   opened as a model), [`memory`] (what a micro-batch needs at least), [`signals`] (Ctrl-C
+//!   and SIGTERM: save, then stop);
 //! - the step: [`step`] (one optimizer step, the trainer's and the benchmark's), [`skip`] (what
 //!   follows a non-finite step), [`retention`] (when a run saves, which checkpoints it keeps);
 //! - using a trained model: [`policy`] (a checkpoint checked and ready to act: greedy caption
@@ -23,6 +24,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod loss_plot;
 pub mod memory;
 pub mod metrics;
 pub mod objective;

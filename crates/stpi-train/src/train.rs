@@ -150,8 +150,10 @@ fn finish(run: &Setup, logger: &Logger, stop: &StopRequest) -> Result<(), TrainE
         );
     }
     let plot = run.run_dir.join("loss.png");
-    stpi_data::plot::plot_metrics(logger.path(), &plot)?;
-    println!("loss curves: {}", plot.display());
+    match crate::loss_plot::plot_losses(logger.path(), &plot)? {
+        true => println!("loss curves: {}", plot.display()),
+        false => println!("loss curves: none, no step logged a finite positive loss"),
+    }
     Ok(())
 }
 
