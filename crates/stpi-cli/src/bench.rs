@@ -28,15 +28,23 @@ use stpi_train::replicas::Replicas;
 use stpi_train::step::{Part, Step, Watch, train_step};
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, clap::Args)]
 pub struct GemmaCase {
+    #[arg(long, default_value_t = 256)]
     pub width: usize,
+    #[arg(long, default_value_t = 4)]
     pub depth: usize,
+    #[arg(long, default_value_t = 8)]
     pub heads: usize,
+    #[arg(long, default_value_t = 1)]
     pub kv_heads: usize,
+    #[arg(long, default_value_t = 32)]
     pub head_dim: usize,
+    #[arg(long, default_value_t = 1024)]
     pub mlp: usize,
+    #[arg(long, default_value_t = 128)]
     pub seq: usize,
+    #[arg(long, default_value_t = 4)]
     pub batch: usize,
 }
 

@@ -15,6 +15,17 @@ pub enum Tool {
     Policy,
 }
 
+/// A model binary's `main`: the allocator set up, the flags parsed, `run` on the compute pool
+/// ([`stpi_kernels::on_compute_pool`]), and an error as one message and the failure status.
+pub fn run_on_pool<C: clap::Parser + Send>(run: fn(C) -> Result<(), String>) -> ExitCode {
+    crate::allocator::keep_freed_memory();
+    let cli = C::parse();
+    match stpi_kernels::on_compute_pool(|| run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(message) => fail(&message),
+    }
+}
+
 /// Prints `error: <message>` and gives the failure status.
 pub fn fail(message: &str) -> ExitCode {
     eprintln!("error: {message}");

@@ -47,22 +47,8 @@ struct Cli {
 enum Command {
     /// Forward + backward of a Gemma decoder stack fed random embeddings under a causal mask.
     Gemma {
-        #[arg(long, default_value_t = 256)]
-        width: usize,
-        #[arg(long, default_value_t = 4)]
-        depth: usize,
-        #[arg(long, default_value_t = 8)]
-        heads: usize,
-        #[arg(long, default_value_t = 1)]
-        kv_heads: usize,
-        #[arg(long, default_value_t = 32)]
-        head_dim: usize,
-        #[arg(long, default_value_t = 1024)]
-        mlp: usize,
-        #[arg(long, default_value_t = 128)]
-        seq: usize,
-        #[arg(long, default_value_t = 4)]
-        batch: usize,
+        #[command(flatten)]
+        case: GemmaCase,
         /// Untimed steps before measuring.
         #[arg(long, default_value_t = 2)]
         warmup: usize,
@@ -124,29 +110,10 @@ fn main() {
 fn run(cli: Cli, device: Device) {
     let measured = match cli.command {
         Command::Gemma {
-            width,
-            depth,
-            heads,
-            kv_heads,
-            head_dim,
-            mlp,
-            seq,
-            batch,
+            case,
             warmup,
             iters,
-        } => {
-            let case = GemmaCase {
-                width,
-                depth,
-                heads,
-                kv_heads,
-                head_dim,
-                mlp,
-                seq,
-                batch,
-            };
-            bench_gemma(case, warmup, iters, &device)
-        }
+        } => bench_gemma(case, warmup, iters, &device),
         Command::Step {
             preset,
             batch,

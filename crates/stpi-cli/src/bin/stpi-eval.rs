@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use stpi_cli::args::PolicyArgs;
-use stpi_cli::exit::{Tool, fail, message};
+use stpi_cli::exit::{Tool, message, run_on_pool};
 use stpi_train::checkpoint;
 use stpi_train::config::LoadedConfig;
 use stpi_train::policy::metrics::{EvalOptions, MARKDOWN_HEADER, evaluate, markdown_row, table};
@@ -80,12 +80,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    stpi_cli::allocator::keep_freed_memory();
-    let cli = Cli::parse();
-    match stpi_kernels::on_compute_pool(|| run(cli)) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(message) => fail(&message),
-    }
+    run_on_pool(run)
 }
 
 fn run(cli: Cli) -> Result<(), String> {
