@@ -144,10 +144,7 @@ fn finish(run: &Setup, logger: &Logger, stop: &StopRequest) -> Result<(), TrainE
         );
     }
     if run.skipped > 0 {
-        println!(
-            "{} step(s) skipped for non-finite values (--skip-nonfinite)",
-            run.skipped
-        );
+        println!("{} step(s) skipped for non-finite values", run.skipped);
     }
     let plot = run.run_dir.join("loss.png");
     match crate::loss_plot::plot_losses(logger.path(), &plot)? {

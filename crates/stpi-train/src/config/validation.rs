@@ -268,20 +268,20 @@ impl LoadedConfig {
         if c.checkpoint.keep_last == 0 {
             return Err(self.error(
                 "checkpoint.keep_last",
-                "at least 1 (the newest checkpoint is what --resume reads)",
+                "at least 1 (the newest checkpoint is what a resumed run reads)",
             ));
         }
         let skip = &c.skip_nonfinite;
         if skip.max_consecutive == 0 {
             return Err(self.error(
                 "skip_nonfinite.max_consecutive",
-                "at least 1 (to skip nothing, leave out --skip-nonfinite)",
+                "at least 1 (to skip nothing, leave skipping off)",
             ));
         }
         if skip.max_total == Some(0) {
             return Err(self.error(
                 "skip_nonfinite.max_total",
-                "at least 1 (to skip nothing, leave out --skip-nonfinite)",
+                "at least 1 (to skip nothing, leave skipping off)",
             ));
         }
         if let Some(lora) = &c.lora {
