@@ -50,3 +50,49 @@ pub fn parse_generators(s: &str) -> Result<Generators, String> {
     serde_json::from_value(serde_json::Value::String(s.into()))
         .map_err(|_| format!("`{s}`: expected spatial, temporal or both"))
 }
+
+/// `--device-memory`: a size in bytes from `80GiB`, `96GB`, `80 GiB` or `1.5TB`: binary units
+/// (KiB, MiB, GiB, TiB) as drivers report memory, decimal ones (kB, MB, GB, TB) as cards are
+/// sold, or bare bytes.
+pub fn parse_memory_size(s: &str) -> Result<f64, String> {
+    let expected = "expected a size such as 80GiB or 96GB (units B, kB, MB, GB, TB, KiB, MiB, \
+                    GiB, TiB)";
+    let text = s.trim();
+    let split = text
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(text.len());
+    let (number, unit) = text.split_at(split);
+    let scale = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kb" => 1e3,
+        "mb" => 1e6,
+        "gb" => 1e9,
+        "tb" => 1e12,
+        "kib" => 1024.0,
+        "mib" => 1024f64.powi(2),
+        "gib" => 1024f64.powi(3),
+        "tib" => 1024f64.powi(4),
+        _ => return Err(format!("`{s}`: unknown unit `{}`; {expected}", unit.trim())),
+    };
+    match number.parse::<f64>() {
+        Ok(n) if n > 0.0 && n.is_finite() => Ok(n * scale),
+        _ => Err(format!("`{s}`: {expected}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_memory_size;
+
+    #[test]
+    fn memory_sizes_read_binary_and_decimal_units() {
+        assert_eq!(parse_memory_size("80GiB"), Ok(80.0 * 1024f64.powi(3)));
+        assert_eq!(parse_memory_size("96GB"), Ok(96e9));
+        assert_eq!(parse_memory_size("1.5 TB"), Ok(1.5e12));
+        assert_eq!(parse_memory_size("512mib"), Ok(512.0 * 1024f64.powi(2)));
+        for bad in ["", "GiB", "80XB", "-4GB", "0GB", "eighty"] {
+            let err = parse_memory_size(bad).unwrap_err();
+            assert!(err.contains("expected a size such as 80GiB"), "{bad}: {err}");
+        }
+    }
+}

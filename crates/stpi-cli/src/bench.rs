@@ -16,16 +16,20 @@ use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
+use stpi_model::groups::{ALL_GROUPS, Group};
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
 use stpi_model::synthetic::synthetic_inputs;
 use stpi_model::time_encoder::TimeEncoderConfig;
 use stpi_train::batch::{ModelBatch, Targets};
 use stpi_train::config::OptimConfig;
+use stpi_train::memory_plan::{PlanStep, Precision, plan};
 use stpi_train::optimizer::AdamW;
 use stpi_train::policy::decode_greedy;
 use stpi_train::replicas::Replicas;
 use stpi_train::step::{Part, Step, Watch, train_step};
+
+use crate::allocator;
 
 /// The shape of one benchmark case (flags of `stpi-bench gemma`).
 #[derive(Clone, Debug, Serialize, clap::Args)]
@@ -141,6 +145,7 @@ pub fn peak_rss_mb() -> Option<f64> {
 pub fn rss_mb() -> Option<f64> {
     status_mb("VmRSS:")
 }
+
 
 fn status_mb(key: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
@@ -272,6 +277,13 @@ pub struct StepTiming {
     /// Resident memory before the model was built, and the process's peak after the steps.
     pub base_rss_mb: Option<f64>,
     pub peak_rss_mb: Option<f64>,
+    /// The most heap bytes the model, batch and steps held at once, in MiB: the heap's peak
+    /// over what was live before the model was built ([`crate::allocator`]).
+    pub heap_peak_mb: f64,
+    /// The memory plan's peak for this step (`stpi_train::memory_plan`), in MiB.
+    pub planned_peak_mb: f64,
+    /// `planned_peak_mb / heap_peak_mb`: within 0.8–1.2 the plan holds.
+    pub planned_over_measured: f64,
 }
 
 /// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
@@ -285,6 +297,8 @@ pub fn training_step(
     iters: usize,
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
+    allocator::reset_heap_peak();
+    let base_heap = allocator::heap_bytes();
     let mut replicas = Replicas::new(std::slice::from_ref(device));
     let device = replicas.device(0).clone();
     let mut model = config.init(&device);
@@ -333,6 +347,9 @@ pub fn training_step(
     let step_ms_min = total.iter().copied().fold(f64::INFINITY, f64::min);
     let step_ms_median = median(total);
     let vlm_tokens = config.layout().len();
+    let mib = f64::from(1u32 << 20);
+    let heap_peak_mb = (allocator::heap_peak() - base_heap) as f64 / mib;
+    let planned_peak_mb = planned_peak(config, batch) / mib;
     StepTiming {
         params,
         batch,
@@ -346,7 +363,28 @@ pub fn training_step(
         tokens_per_s: (batch * vlm_tokens) as f64 / (step_ms_median / 1e3),
         base_rss_mb,
         peak_rss_mb: peak_rss_mb(),
+        heap_peak_mb,
+        planned_peak_mb,
+        planned_over_measured: planned_peak_mb / heap_peak_mb,
     }
+}
+
+/// The plan of [`training_step`]'s step: every group trains, every loss term runs, one device.
+pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
+    let trainable: Vec<Group> = ALL_GROUPS
+        .into_iter()
+        .filter(|g| *g != Group::LlmLora)
+        .collect();
+    let step = PlanStep {
+        trainable: &trainable,
+        lora: None,
+        loss: LossWeights::default(),
+        micro_batch: batch,
+        accumulation: 1,
+        replicas: 1,
+        precision: Precision::F32,
+    };
+    plan(config, &step).total()
 }
 
 /// Times the [`Part`]s of a step of one replica, waiting for the device at the end of each so

@@ -313,3 +313,56 @@ fn the_data_tool_reads_every_config_as_the_trainer_does() {
     }
     assert!(compared >= 6, "{compared} configs compared");
 }
+
+#[test]
+fn device_memory_gives_a_verdict_and_the_micro_batch_that_fits() {
+    let paper = [
+        "--config",
+        "configs/stage3.toml",
+        "--stage",
+        "3",
+        "--dry-run",
+        "--device-memory",
+    ];
+    let (ok, text) = train(&[&paper[..], &["80GiB"]].concat());
+    assert!(ok, "{text}");
+    for line in [
+        "# memory plan per device: micro-batch 32, accumulation 1, 1 device(s)",
+        "optimizer        3.41 GiB  AdamW",
+        "# 80.00 GiB per device: phase 3 (robotic fine-tuning) needs",
+        "does not fit",
+        "# largest micro-batch that fits: ",
+        "# suggested for 32 samples per optimizer step (data.batch_size 32 × optim.accumulation 1) \
+         on 1 device(s): micro-batch 8 × accumulation 4 per device",
+    ] {
+        assert!(text.contains(line), "{line}\n{text}");
+    }
+    // Eight devices share the 32 samples; the first also gathers eight gradient sets.
+    let eight = "cuda:0,cuda:1,cuda:2,cuda:3,cuda:4,cuda:5,cuda:6,cuda:7";
+    let (ok, text) = train(&[&paper[..], &["96GB", "--device", eight]].concat());
+    assert!(
+        ok && text.contains("f32, 8 set(s) alive at once")
+            && text.contains("on 8 device(s): micro-batch 4 × accumulation 1"),
+        "{text}"
+    );
+    // The smoke config fits anywhere.
+    let (ok, text) = train(&[
+        "--config",
+        "configs/smoke/stage1.toml",
+        "--dry-run",
+        "--device-memory",
+        "1GiB",
+    ]);
+    assert!(ok && text.contains(": fits, "), "{text}");
+
+    for (bad, why) in [
+        ("80XB", "unknown unit `XB`"),
+        ("GiB", "expected a size such as 80GiB"),
+    ] {
+        let (ok, text) = train(&[&paper[..], &[bad]].concat());
+        assert!(
+            !ok && text.contains("--device-memory") && text.contains(why),
+            "{bad}: {text}"
+        );
+    }
+}

@@ -12,7 +12,8 @@
 //!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
 //!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
 //!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
-//!   opened as a model), [`memory`] (what a micro-batch needs at least), [`signals`] (Ctrl-C
+//!   opened as a model), [`memory`] (what a micro-batch needs at least), [`memory_plan`]
+//!   (what a training step holds at its peak, per device), [`signals`] (Ctrl-C
 //!   and SIGTERM: save, then stop);
 //! - the step: [`step`] (one optimizer step, the trainer's and the benchmark's), [`skip`] (what
 //!   follows a non-finite step), [`retention`] (when a run saves, which checkpoints it keeps);
@@ -26,6 +27,7 @@ pub mod config;
 pub mod error;
 pub mod loss_plot;
 pub mod memory;
+pub mod memory_plan;
 pub mod metrics;
 pub mod objective;
 pub mod optimizer;

@@ -5,10 +5,16 @@ use std::process::ExitCode;
 
 use burn::tensor::Device;
 use clap::Parser;
+use stpi_cli::args::parse_memory_size;
 use stpi_cli::device::DeviceList;
 use stpi_cli::exit::{Tool, fail, message};
+use stpi_model::stpi::StPiConfig;
 use stpi_train::config::LoadedConfig;
+use stpi_train::config::Phase;
 use stpi_train::memory;
+use stpi_train::memory_plan::{
+    PlanStep, Precision, gib, largest_micro_batch, plan, plan_table, split,
+};
 use stpi_train::setup::open_mixture;
 use stpi_train::signals;
 use stpi_train::stage::StageNumber;
@@ -71,9 +77,14 @@ struct Cli {
     /// metrics). Without it, such a folder is refused unless --resume is given.
     #[arg(long)]
     restart: bool,
-    /// Print the resolved configuration and the per-phase parameter table, then exit.
+    /// Print the resolved configuration, the per-phase parameter table and the memory plan
+    /// per device (for as many devices as --device names), then exit.
     #[arg(long)]
     dry_run: bool,
+    /// With --dry-run: each device's memory (80GiB, 96GB), to say whether the config fits and
+    /// which micro-batch and accumulation reach its batch.
+    #[arg(long, value_name = "SIZE", value_parser = parse_memory_size, requires = "dry_run")]
+    device_memory: Option<f64>,
 }
 
 fn main() -> ExitCode {
@@ -169,5 +180,72 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
         );
         print!("{}", group_table(&model, &phase.trainable, lora));
     }
+    memory_plan(cli, &loaded, &model_config, &phases);
     Ok(())
+}
+
+/// The memory plan of every phase on each of `--device`'s devices, and with `--device-memory`
+/// the verdict: the largest phase decides.
+fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
+    let c = &loaded.config;
+    let replicas = cli.device.0.len();
+    let steps: Vec<PlanStep> = phases
+        .iter()
+        .map(|phase| PlanStep {
+            trainable: &phase.trainable,
+            lora: c.lora,
+            loss: phase.loss,
+            micro_batch: c.data.batch_size,
+            accumulation: c.optim.accumulation,
+            replicas,
+            precision: Precision::F32,
+        })
+        .collect();
+    println!(
+        "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), f32 \
+         (with several, the first holds the optimizer and gathers every replica's gradients)",
+        c.data.batch_size, c.optim.accumulation
+    );
+    let mut largest = (0.0, String::new());
+    for (phase, step) in phases.iter().zip(&steps) {
+        let planned = plan(model, step);
+        println!("# phase {}:", phase.recipe);
+        print!("{}", plan_table(&planned, step.precision));
+        if planned.total() > largest.0 {
+            largest = (planned.total(), phase.recipe.to_string());
+        }
+    }
+    let Some(capacity) = cli.device_memory else {
+        return;
+    };
+    let (needed, recipe) = largest;
+    let verdict = if needed <= capacity {
+        format!("fits, {} to spare", gib(capacity - needed))
+    } else {
+        format!("does not fit, {} short", gib(needed - capacity))
+    };
+    println!(
+        "# {} per device: phase {recipe} needs {} at micro-batch {}: {verdict}",
+        gib(capacity),
+        gib(needed),
+        c.data.batch_size
+    );
+    match largest_micro_batch(model, &steps, capacity) {
+        Some(b) => println!("# largest micro-batch that fits: {b}"),
+        None => println!("# not even a micro-batch of 1 fits"),
+    }
+    let samples = c.data.batch_size * c.optim.accumulation;
+    let target = format!(
+        "{samples} samples per optimizer step (data.batch_size {} × optim.accumulation {}) \
+         on {replicas} device(s)",
+        c.data.batch_size, c.optim.accumulation
+    );
+    match split(model, &steps, samples, capacity) {
+        Some(s) => println!(
+            "# suggested for {target}: micro-batch {} × accumulation {} per device \
+             (data.batch_size = {}, optim.accumulation = {})",
+            s.micro_batch, s.accumulation, s.micro_batch, s.accumulation
+        ),
+        None => println!("# no micro-batch reaches {target} within {}", gib(capacity)),
+    }
 }
