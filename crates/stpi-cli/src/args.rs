@@ -92,7 +92,10 @@ mod tests {
         assert_eq!(parse_memory_size("512mib"), Ok(512.0 * 1024f64.powi(2)));
         for bad in ["", "GiB", "80XB", "-4GB", "0GB", "eighty"] {
             let err = parse_memory_size(bad).unwrap_err();
-            assert!(err.contains("expected a size such as 80GiB"), "{bad}: {err}");
+            assert!(
+                err.contains("expected a size such as 80GiB"),
+                "{bad}: {err}"
+            );
         }
     }
 }

@@ -146,7 +146,6 @@ pub fn rss_mb() -> Option<f64> {
     status_mb("VmRSS:")
 }
 
-
 fn status_mb(key: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with(key))?;

@@ -321,7 +321,10 @@ impl Decoder<'_> {
     fn keep(&self, tracked: bool, kept: &mut Kept) -> bool {
         let c = self.config;
         let (d, mlp) = (c.width as f64, c.mlp_width as f64);
-        let (q, kv) = ((c.heads * c.head_dim) as f64, (c.kv_heads * c.head_dim) as f64);
+        let (q, kv) = (
+            (c.heads * c.head_dim) as f64,
+            (c.kv_heads * c.head_dim) as f64,
+        );
         let projections = self.weights || self.lora == Some(true);
         if !tracked && !projections {
             return false;
@@ -351,9 +354,7 @@ impl Decoder<'_> {
             kept.fixed += depth * rest + inputs * qkv;
         }
         let heads = c.heads as f64;
-        kept.transient(
-            (2.0 * heads * self.tokens * self.keys).max(3.0 * self.tokens * mlp),
-        );
+        kept.transient((2.0 * heads * self.tokens * self.keys).max(3.0 * self.tokens * mlp));
         true
     }
 }
@@ -597,7 +598,10 @@ mod tests {
         assert_eq!(split(&config, &steps, 15, capacity), None);
         assert_eq!(split(&config, &steps, 16, 1e3), None);
         // At accumulation 2 the plan is affine in the micro-batch: 4 fits (to the byte).
-        assert_eq!(largest_micro_batch(&config, &steps, capacity + 1.0), Some(4));
+        assert_eq!(
+            largest_micro_batch(&config, &steps, capacity + 1.0),
+            Some(4)
+        );
         assert_eq!(largest_micro_batch(&config, &steps, 1e3), None);
     }
 }

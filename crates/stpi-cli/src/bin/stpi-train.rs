@@ -241,11 +241,28 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
         c.data.batch_size, c.optim.accumulation
     );
     match split(model, &steps, samples, capacity) {
-        Some(s) => println!(
-            "# suggested for {target}: micro-batch {} × accumulation {} per device \
-             (data.batch_size = {}, optim.accumulation = {})",
-            s.micro_batch, s.accumulation, s.micro_batch, s.accumulation
-        ),
+        Some(s) => {
+            let needs = steps
+                .iter()
+                .map(|step| {
+                    let step = PlanStep {
+                        micro_batch: s.micro_batch,
+                        accumulation: s.accumulation,
+                        ..step.clone()
+                    };
+                    plan(model, &step).total()
+                })
+                .fold(0.0, f64::max);
+            println!(
+                "# suggested for {target}: micro-batch {} × accumulation {} per device \
+                 (data.batch_size = {}, optim.accumulation = {}), needing {}",
+                s.micro_batch,
+                s.accumulation,
+                s.micro_batch,
+                s.accumulation,
+                gib(needs)
+            );
+        }
         None => println!("# no micro-batch reaches {target} within {}", gib(capacity)),
     }
 }
