@@ -78,9 +78,11 @@ pub fn heap_peak() -> usize {
     PEAK.load(Ordering::Relaxed)
 }
 
-/// Starts a new peak from the bytes live now.
-pub fn reset_heap_peak() {
-    PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
+/// Starts a new peak from the bytes live now, and returns them.
+pub fn reset_heap_peak() -> usize {
+    let live = LIVE.load(Ordering::Relaxed);
+    PEAK.store(live, Ordering::Relaxed);
+    live
 }
 
 /// `mi_option_purge_delay` in `mimalloc.h`'s option enum; option numbers are stable ABI.

@@ -296,8 +296,7 @@ pub fn training_step(
     iters: usize,
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
-    allocator::reset_heap_peak();
-    let base_heap = allocator::heap_bytes();
+    let base_heap = allocator::reset_heap_peak();
     let mut replicas = Replicas::new(std::slice::from_ref(device));
     let device = replicas.device(0).clone();
     let mut model = config.init(&device);
@@ -347,7 +346,7 @@ pub fn training_step(
     let step_ms_median = median(total);
     let vlm_tokens = config.layout().len();
     let mib = f64::from(1u32 << 20);
-    let heap_peak_mb = (allocator::heap_peak() - base_heap) as f64 / mib;
+    let heap_peak_mb = allocator::heap_peak().saturating_sub(base_heap) as f64 / mib;
     let planned_peak_mb = planned_peak(config, batch) / mib;
     StepTiming {
         params,

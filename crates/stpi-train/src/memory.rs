@@ -4,7 +4,7 @@
 //!
 //! The floor counts only what any run of the forward pass holds at one time, so a config it
 //! refuses could not have run; a config it accepts may still not fit (activations kept for
-//! backward, gradients and optimizer state come on top).
+//! backward, gradients and optimizer state come on top: [`crate::memory_plan`] counts them).
 
 use stpi_model::stpi::StPiConfig;
 

@@ -560,6 +560,27 @@ mod tests {
     }
 
     #[test]
+    fn bf16_halves_frozen_weights_and_activations_but_not_what_trains() {
+        let config = StPiConfig::tiny();
+        let f32 = plan(&config, &step(&[Group::Fusion], SPATIAL_ONLY, 2));
+        let mut s = step(&[Group::Fusion], SPATIAL_ONLY, 2);
+        s.precision = Precision {
+            frozen: Dtype::Bf16,
+            compute: Dtype::Bf16,
+        };
+        let bf16 = plan(&config, &s);
+        assert_eq!(bf16.weights, 9280.0 * 4.0 + 235_639.0 * 2.0);
+        assert_eq!(
+            (bf16.gradients, bf16.optimizer),
+            (f32.gradients, f32.optimizer)
+        );
+        // The pixels (f32) and the mask (bytes) are stored as they are.
+        let stored = 2.0 * (150_528.0 + 1764.0);
+        assert_eq!(bf16.activations - stored, (f32.activations - stored) / 2.0);
+        assert_eq!(bf16.workspace, f32.workspace / 2.0);
+    }
+
+    #[test]
     fn replicas_and_accumulation_add_gradient_sets_on_the_first_device() {
         let config = StPiConfig::tiny();
         let mut s = step(&[Group::Fusion], SPATIAL_ONLY, 2);
