@@ -14,13 +14,12 @@
 //! output; RoPE keeps its (shared) tables; reshapes, concatenations and sums keep shapes only.
 //! A part of the network none of whose inputs or weights needs a gradient keeps nothing.
 
+use burn::tensor::Device;
 use stpi_losses::LossWeights;
 use stpi_model::gemma::GemmaConfig;
 use stpi_model::groups::{Group, parameter_table};
 use stpi_model::lora::LoraConfig;
 use stpi_model::stpi::StPiConfig;
-
-use burn::tensor::Device;
 
 /// How a tensor is stored.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
