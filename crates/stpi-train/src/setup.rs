@@ -202,14 +202,15 @@ fn build_model(
     device: &Device,
 ) -> Result<StPi, TrainError> {
     let config = &loaded.config;
-    device.seed(config.seed);
-    let mut model = model_config.init(device);
+    let host = host_device(device);
+    host.seed(config.seed);
+    let mut model = model_config.init(&host);
     if resumed.is_none() {
         for (i, p) in config.init.pretrained.iter().enumerate() {
             model = import_pretrained(model, loaded, i, &p.layout, &p.path)?;
         }
         if let Some(dir) = &options.init_from {
-            model = init_from(dir, model_config, device)?;
+            model = init_from(dir, model_config, &host)?;
         }
     }
     if let Some(lora) = &config.lora {
@@ -219,7 +220,24 @@ fn build_model(
         model = load_native(model, &dir.join(checkpoint::MODEL))?;
     }
     materialize(&model);
-    Ok(model)
+    Ok(if host == *device {
+        model
+    } else {
+        model.fork(device)
+    })
+}
+
+/// Where the model is built: on the CPU whatever the device, since every backend has its own
+/// random generator and a run must start where its seed says (a GPU run from the weights the
+/// same run starts from on the CPU, so that their losses compare); the Flex device itself when
+/// the run is on the CPU.
+fn host_device(device: &Device) -> Device {
+    let flex = Device::flex();
+    match (*device == flex, device.is_autodiff()) {
+        (true, _) => device.clone(),
+        (false, true) => flex.autodiff(),
+        (false, false) => flex,
+    }
 }
 
 /// Loader batches → tensors with the run's tokenizer and action statistics, both checked: the
