@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::backend::{Dispatch, DispatchDevice};
 use burn::nn::Linear;
-use burn::tensor::{Bool, DType, Int, Tensor, TensorData};
+use burn::tensor::{Bool, DType, Device, Int, Tensor, TensorData};
 
 use crate::extension::FusedOps;
 use crate::reference;
@@ -20,15 +20,15 @@ pub fn set_enabled(enabled: bool) {
     ENABLED.store(enabled, Ordering::Relaxed);
 }
 
-/// Whether the kernels run for `tensor`: f32 on the Flex device, autodiff or not, and not
-/// switched off.
+/// Whether the kernels run for `tensor`: where they apply, and not switched off.
 fn apply_to<const D: usize>(tensor: &Tensor<D>) -> bool {
-    ENABLED.load(Ordering::Relaxed)
-        && tensor.dtype() == DType::F32
-        && matches!(
-            tensor.device().inner().as_dispatch(),
-            DispatchDevice::Flex(_)
-        )
+    ENABLED.load(Ordering::Relaxed) && kernels_apply(tensor.device(), tensor.dtype())
+}
+
+/// Whether the kernels apply to a tensor of `dtype` on `device`: f32 on the Flex device,
+/// autodiff or not. Any other backend reaching the backend extension would panic there.
+fn kernels_apply(device: Device, dtype: DType) -> bool {
+    dtype == DType::F32 && matches!(device.inner().as_dispatch(), DispatchDevice::Flex(_))
 }
 
 fn applies<const D: usize>(tensors: &[&Tensor<D>]) -> bool {
@@ -204,5 +204,38 @@ pub fn square_sum<const D: usize>(x: Tensor<D>) -> Tensor<1> {
         Tensor::from_dispatch(<Dispatch as FusedOps>::fused_square_sum(x.into_dispatch()))
     } else {
         x.square().sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_kernels_apply_to_f32_on_flex_only() {
+        for device in [Device::flex(), Device::flex().autodiff()] {
+            assert!(kernels_apply(device.clone(), DType::F32));
+            assert!(!kernels_apply(device.clone(), DType::BF16));
+            assert!(!kernels_apply(device, DType::F64));
+        }
+    }
+
+    /// The model on a GPU runs Burn's own ops (the devices are lazy: nothing is opened).
+    #[cfg(any(feature = "wgpu", feature = "cuda"))]
+    #[test]
+    fn no_other_backend_reaches_the_kernels() {
+        let devices = [
+            #[cfg(feature = "wgpu")]
+            Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
+            #[cfg(feature = "cuda")]
+            Device::cuda(0),
+        ];
+        for device in devices {
+            assert!(!kernels_apply(device.clone(), DType::F32), "{device:?}");
+            assert!(
+                !kernels_apply(device.clone().autodiff(), DType::F32),
+                "{device:?}"
+            );
+        }
     }
 }
