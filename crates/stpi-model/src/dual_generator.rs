@@ -109,7 +109,13 @@ mod tests {
     fn rows(generator: Generator) -> Vec<String> {
         let device = Device::default();
         let mask = generator.visibility(&LAYOUT, &[true, false, true], 1, 3, &device);
-        let values: Vec<bool> = mask.into_data().try_to_vec().expect("bool mask");
+        // Read as integers: a backend may store a bool as u32 (wgpu does).
+        let values: Vec<bool> = mask
+            .int()
+            .into_data()
+            .iter::<i64>()
+            .map(|v| v != 0)
+            .collect();
         values
             .chunks(LAYOUT.len() + 3)
             .map(|r| r.iter().map(|&v| if v { '1' } else { '0' }).collect())

@@ -454,7 +454,14 @@ mod tests {
             caption_valid: &caption_valid,
         };
         let att = LAYOUT.attention(PromptMask::Causal, &validity, 1, &device);
-        let visible: Vec<bool> = att.visible.into_data().try_to_vec().unwrap();
+        // Read as integers: a backend may store a bool as u32 (wgpu does).
+        let visible: Vec<bool> = att
+            .visible
+            .int()
+            .into_data()
+            .iter::<i64>()
+            .map(|v| v != 0)
+            .collect();
         let len = LAYOUT.len();
         let padded = [3, LAYOUT.caption_index(1, 1)];
         for q in 0..len {
