@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use stpi_train::checkpoint::{self, LATEST};
-use stpi_train::metrics::{self, StepMetrics};
+use stpi_train::metrics;
 
 mod support;
 
-use support::{root, text};
+use support::{losses, root, text};
 
 fn scratch(name: &str) -> PathBuf {
     support::scratch("run-folder", name)
@@ -79,18 +79,6 @@ fn abandoned(run: &Path) -> PathBuf {
         .collect();
     assert_eq!(found.len(), 1, "{:?}", names(&root));
     root.join(&found[0])
-}
-
-/// The metrics of every step, without the timing.
-fn losses(path: &Path) -> Vec<StepMetrics> {
-    metrics::read(path)
-        .unwrap()
-        .into_iter()
-        .map(|m| StepMetrics {
-            samples_per_s: 0.0,
-            ..m
-        })
-        .collect()
 }
 
 fn model(dir: &Path) -> Vec<u8> {

@@ -12,12 +12,12 @@ use std::process::{Command, Output, Stdio};
 use safetensors::SafeTensors;
 use stpi_model::groups::Group;
 use stpi_train::checkpoint::{self, PAUSE_ENV};
-use stpi_train::metrics::{self, StepMetrics};
+use stpi_train::metrics;
 use stpi_train::stage::Stage;
 
 mod support;
 
-use support::{root, text};
+use support::{losses, root, text};
 
 fn scratch(name: &str) -> PathBuf {
     support::scratch("train", name)
@@ -69,18 +69,6 @@ fn tensors(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 
 fn final_checkpoint(run: &Path) -> PathBuf {
     checkpoint::latest(run).unwrap()
-}
-
-/// The metrics of every step, without the timing (the one field a resumed run may change).
-fn losses(run: &Path) -> Vec<StepMetrics> {
-    metrics::read(&run.join("metrics.jsonl"))
-        .unwrap()
-        .into_iter()
-        .map(|m| StepMetrics {
-            samples_per_s: 0.0,
-            ..m
-        })
-        .collect()
 }
 
 /// Keys whose tensors differ between two checkpoints, restricted to those `keep` selects.
@@ -360,7 +348,10 @@ fn data_parallel_replicas_equal_gradient_accumulation() {
         tensors(&a) == tensors(&b),
         "two replicas differ from accumulation over two"
     );
-    assert_eq!(losses(&one), losses(&two));
+    assert_eq!(
+        losses(&one.join("metrics.jsonl")),
+        losses(&two.join("metrics.jsonl"))
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -391,7 +382,10 @@ fn a_resumed_run_matches_an_uninterrupted_one() {
         optimizer(&a) == optimizer(&b),
         "optimizer state differs after resume"
     );
-    assert_eq!(losses(&straight), losses(&split));
+    assert_eq!(
+        losses(&straight.join("metrics.jsonl")),
+        losses(&split.join("metrics.jsonl"))
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -437,7 +431,10 @@ fn a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint() {
         tensors(&a) == tensors(&b),
         "parameters differ after the crash"
     );
-    assert_eq!(losses(&straight), losses(&killed));
+    assert_eq!(
+        losses(&straight.join("metrics.jsonl")),
+        losses(&killed.join("metrics.jsonl"))
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
