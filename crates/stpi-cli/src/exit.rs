@@ -18,6 +18,7 @@ pub enum Tool {
 /// A model binary's `main`: the allocator set up, the flags parsed, `run` on the compute pool
 /// ([`stpi_kernels::on_compute_pool`]), and an error as one message and the failure status.
 pub fn run_on_pool<C: clap::Parser + Send>(run: fn(C) -> Result<(), String>) -> ExitCode {
+    crate::pipe::end_on_closed_pipe();
     crate::allocator::keep_freed_memory();
     let cli = C::parse();
     match stpi_kernels::on_compute_pool(|| run(cli)) {

@@ -3,6 +3,7 @@
 //! ([`args`] and each binary's `clap` struct), the choice of device and backend ([`device`], the
 //! one place a backend is named, with the `cuda` and `wgpu` features), the process's allocator
 //! ([`allocator`], mimalloc as the `#[global_allocator]`, so no library imposes one on its users),
+//! SIGPIPE's default action restored so piped reports end quietly ([`pipe`]),
 //! the orchestration of weight conversion ([`convert`]) and of the benchmarks ([`bench`]), and
 //! turning the libraries' typed errors into one message, with the flag that fixes it, and an exit
 //! status ([`exit`]). It must not hold training, model or data logic, nor draw pictures itself:
@@ -15,3 +16,4 @@ pub mod bench;
 pub mod convert;
 pub mod device;
 pub mod exit;
+pub mod pipe;

@@ -366,3 +366,27 @@ fn device_memory_gives_a_verdict_and_the_micro_batch_that_fits() {
         );
     }
 }
+
+/// `stpi-train --dry-run | head` with the reader gone before the report is written: the
+/// process ends on SIGPIPE like any Unix filter, without a panic message.
+#[cfg(unix)]
+#[test]
+fn a_closed_pipe_ends_the_report_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+
+    let mut child = Command::new(env!("CARGO_BIN_EXE_stpi-train"))
+        .args(["--config", "configs/stage3.toml", "--dry-run"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed long before the child has read its config and printed anything.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    // SIGPIPE is 13 on Linux and macOS.
+    assert_eq!(out.status.signal(), Some(13), "{:?}", out.status);
+}

@@ -94,6 +94,7 @@ enum Command {
 }
 
 fn main() {
+    stpi_cli::pipe::end_on_closed_pipe();
     stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     stpi_kernels::set_enabled(!cli.composed_ops);

@@ -80,6 +80,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    stpi_cli::pipe::end_on_closed_pipe();
     stpi_cli::allocator::keep_freed_memory();
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,

@@ -423,6 +423,7 @@ fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
 }
 
 fn main() -> ExitCode {
+    stpi_cli::pipe::end_on_closed_pipe();
     let cli = Cli::parse();
     // Every command but `preview` fails with the data library's error; `preview` can also fail
     // drawing or writing the picture.

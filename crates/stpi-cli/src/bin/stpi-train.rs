@@ -88,6 +88,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    stpi_cli::pipe::end_on_closed_pipe();
     stpi_cli::allocator::keep_freed_memory();
     let cli = Cli::parse();
     if cli.dry_run {
