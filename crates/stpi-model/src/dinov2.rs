@@ -6,8 +6,8 @@
 //! is not a parameter here; the importer lists it as ignored.
 
 use burn::module::{Initializer, Module, Param};
+use burn::nn::Linear;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -16,6 +16,7 @@ use stpi_kernels::{gelu_erf, linear};
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
+use crate::init::{INITIALIZER_RANGE, normal_conv, normal_linear};
 use crate::interpolate::bicubic_antialiased;
 use crate::layer_norm::LayerNorm;
 use crate::siglip::check_vit_sizes;
@@ -130,7 +131,7 @@ impl Dinov2Config {
     }
 
     pub fn init(&self, device: &Device) -> Dinov2 {
-        let linear = |d_in, d_out| LinearConfig::new(d_in, d_out).init(device);
+        let linear = |d_in, d_out| normal_linear(d_in, d_out, INITIALIZER_RANGE, true, device);
         let norm = || LayerNorm::new(self.width, self.layer_norm_eps, device);
         let scale = || LayerScale {
             lambda1: Initializer::Constant {
@@ -159,10 +160,11 @@ impl Dinov2Config {
             },
             layer_scale2: scale(),
         };
-        // HF's initialisation: truncated N(0, 0.02) for CLS and positions, zero registers.
+        // HF's initialisation (see `crate::init`): N(0, 0.02²) for CLS and positions, zero
+        // registers.
         let normal = Initializer::Normal {
             mean: 0.0,
-            std: 0.02,
+            std: INITIALIZER_RANGE,
         };
         let patch = [self.patch_size, self.patch_size];
         Dinov2 {
@@ -172,9 +174,11 @@ impl Dinov2Config {
                     .init([1, self.num_register_tokens, self.width], device),
                 position_embeddings: normal.init([1, 1 + self.grid().pow(2), self.width], device),
                 patch_embeddings: Dinov2PatchEmbeddings {
-                    projection: Conv2dConfig::new([self.channels, self.width], patch)
-                        .with_stride(patch)
-                        .init(device),
+                    projection: normal_conv(
+                        &Conv2dConfig::new([self.channels, self.width], patch).with_stride(patch),
+                        INITIALIZER_RANGE,
+                        device,
+                    ),
                 },
                 grid: self.grid(),
             },

@@ -5,12 +5,13 @@
 //! import is a prefix table, not string surgery.
 
 use burn::module::Module;
-use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
+use burn::nn::{Embedding, Linear};
 use burn::tensor::{Bool, Device, Int, Tensor};
 use serde::{Deserialize, Serialize};
 use stpi_kernels::{embedding, gelu_glu, linear, matmul};
 
 use crate::error::ModelError;
+use crate::init::{INITIALIZER_RANGE, normal_embedding, normal_linear};
 use crate::mixture::{ExpertTokens, joint_forward};
 use crate::rms_norm::RmsNorm;
 use crate::rope::RopeTables;
@@ -46,6 +47,10 @@ fn default_rope_theta() -> f64 {
 
 /// PaliGemma's tokenizer vocabulary (openpi `PALIGEMMA_VOCAB_SIZE`).
 pub const PALIGEMMA_VOCAB: usize = 257_152;
+
+/// Gemma's `<pad>` id (`pad_token_id` in every Gemma and PaliGemma config): its embedding row
+/// starts at zero, as HF's `padding_idx` makes it.
+const PAD: usize = 0;
 
 impl GemmaConfig {
     /// PaliGemma's language model (openpi `gemma_2b`).
@@ -164,9 +169,9 @@ impl GemmaConfig {
 
     pub fn init(&self, device: &Device) -> Gemma {
         Gemma {
-            embed_tokens: self
-                .vocab_size
-                .map(|vocab| EmbeddingConfig::new(vocab, self.width).init(device)),
+            embed_tokens: self.vocab_size.map(|vocab| {
+                normal_embedding(vocab, self.width, INITIALIZER_RANGE, Some(PAD), device)
+            }),
             layers: (0..self.depth).map(|_| self.init_layer(device)).collect(),
             norm: self.init_norm(device),
             config: self.clone(),
@@ -181,7 +186,7 @@ impl GemmaConfig {
     }
 
     fn init_layer(&self, device: &Device) -> GemmaLayer {
-        let linear = |d_in, d_out| LinearConfig::new(d_in, d_out).with_bias(false).init(device);
+        let linear = |d_in, d_out| normal_linear(d_in, d_out, INITIALIZER_RANGE, false, device);
         GemmaLayer {
             input_layernorm: self.init_norm(device),
             self_attn: GemmaAttention {

@@ -19,6 +19,7 @@ pub mod groups;
 pub mod heads;
 pub mod hf_config;
 pub mod import;
+pub mod init;
 pub mod interpolate;
 pub mod layer_norm;
 pub mod lora;

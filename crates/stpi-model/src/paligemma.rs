@@ -3,7 +3,7 @@
 //! way, so the fields carry ST-π's group names (`vision`, `vision_proj`, `llm`; SPEC §3.1).
 
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::Linear;
 use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
@@ -11,6 +11,7 @@ use crate::attention::prefix_lm_visibility;
 use crate::error::ModelError;
 use crate::gemma::{Gemma, GemmaConfig};
 use crate::hf_config;
+use crate::init::{INITIALIZER_RANGE, normal_linear};
 use crate::siglip::{Siglip, SiglipConfig};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -58,7 +59,13 @@ impl PaliGemmaConfig {
     pub fn init(&self, device: &Device) -> PaliGemma {
         PaliGemma {
             vision: self.vision.init(device),
-            vision_proj: LinearConfig::new(self.vision.width, self.llm.width).init(device),
+            vision_proj: normal_linear(
+                self.vision.width,
+                self.llm.width,
+                INITIALIZER_RANGE,
+                true,
+                device,
+            ),
             llm: self.llm.init(device),
         }
     }

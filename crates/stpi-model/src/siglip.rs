@@ -6,7 +6,7 @@
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
+use burn::nn::{Embedding, Linear};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -15,6 +15,7 @@ use stpi_kernels::{gelu_tanh, linear};
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
+use crate::init::{lecun_normal_conv, normal_embedding, xavier_linear};
 use crate::layer_norm::LayerNorm;
 
 /// Sizes of a SigLIP vision tower.
@@ -106,31 +107,38 @@ impl SiglipConfig {
     }
 
     pub fn init(&self, device: &Device) -> Siglip {
-        let linear = |d_in, d_out| LinearConfig::new(d_in, d_out).init(device);
+        let attention = |d_in, d_out| xavier_linear(d_in, d_out, 0.0, device);
+        let mlp = |d_in, d_out| xavier_linear(d_in, d_out, 1e-6, device);
         let norm = || LayerNorm::new(self.width, self.layer_norm_eps, device);
         let layer = || SiglipLayer {
             layer_norm1: norm(),
             self_attn: SiglipAttention {
-                q_proj: linear(self.width, self.width),
-                k_proj: linear(self.width, self.width),
-                v_proj: linear(self.width, self.width),
-                out_proj: linear(self.width, self.width),
+                q_proj: attention(self.width, self.width),
+                k_proj: attention(self.width, self.width),
+                v_proj: attention(self.width, self.width),
+                out_proj: attention(self.width, self.width),
                 heads: self.heads,
             },
             layer_norm2: norm(),
             mlp: SiglipMlp {
-                fc1: linear(self.width, self.mlp_width),
-                fc2: linear(self.mlp_width, self.width),
+                fc1: mlp(self.width, self.mlp_width),
+                fc2: mlp(self.mlp_width, self.width),
             },
         };
         let patch = [self.patch_size, self.patch_size];
         Siglip {
             embeddings: SiglipEmbeddings {
-                patch_embedding: Conv2dConfig::new([self.channels, self.width], patch)
-                    .with_stride(patch)
-                    .init(device),
-                position_embedding: EmbeddingConfig::new(self.grid().pow(2), self.width)
-                    .init(device),
+                patch_embedding: lecun_normal_conv(
+                    &Conv2dConfig::new([self.channels, self.width], patch).with_stride(patch),
+                    device,
+                ),
+                position_embedding: normal_embedding(
+                    self.grid().pow(2),
+                    self.width,
+                    (self.width as f64).sqrt().recip(),
+                    None,
+                    device,
+                ),
             },
             encoder: SiglipEncoder {
                 layers: (0..self.depth).map(|_| layer()).collect(),

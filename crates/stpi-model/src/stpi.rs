@@ -16,6 +16,7 @@ use crate::fusion::{Fusion, FusionConfig, Observation, history_pool};
 use crate::gemma::{Gemma, GemmaConfig};
 use crate::geometry_adapter::{GeometryAdapter, GeometryAdapterConfig};
 use crate::heads::{RegressionHead, RegressionHeadConfig};
+use crate::init::{INITIALIZER_RANGE, normal_linear};
 use crate::mixture::{ExpertTokens, KvCache, check_compatible, joint_forward};
 use crate::pi05::ActionIo;
 use crate::prompts::{Attention, PromptMask, Prompts, SequenceLayout, Validity};
@@ -221,7 +222,8 @@ impl StPiConfig {
         let expert = self.expert.width;
         StPi {
             vision: self.vision.init(device),
-            vision_proj: LinearConfig::new(self.vision.width, width).init(device),
+            // PaliGemma's projector, initialised as HF does.
+            vision_proj: normal_linear(self.vision.width, width, INITIALIZER_RANGE, true, device),
             geometry: Geometry {
                 encoder: self.geometry.init(device),
                 adapter: GeometryAdapterConfig {
