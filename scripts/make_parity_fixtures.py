@@ -25,6 +25,18 @@ numpy 2.4.6, Python 3.11.
 
 Run (from the repo root):
     /work/venvs/parity/bin/python scripts/make_parity_fixtures.py
+
+Newer transformers renamed modules (5.x after 5.0: SigLIP lost its `vision_model.` level, in
+SigLIP and PaliGemma alike; DINOv2's attention became `{q,k,v,o}_proj` in `state_dict()` while
+`save_pretrained` still writes the legacy names). The fixtures of the newest release live beside the
+5.0.0 ones, one case per model class plus, where `save_pretrained` writes other names than
+`state_dict()` lists, a `<case>_saved` variant whose params carry them (reloaded with
+`from_pretrained` to prove them):
+    PYTHONPATH=/work/venvs/tf-5.27.1 /work/venvs/lerobot/bin/python scripts/make_parity_fixtures.py \
+        --out-dir tests/fixtures/parity/transformers-5.27.1 --saved-keys \
+        --only gemma_gqa,siglip_28,dinov2_native,paligemma_tiny
+(`/work/venvs/tf-5.27.1` is `pip install --target` of transformers==5.27.1 and its dependencies,
+run by an interpreter that has torch and safetensors.)
 Reruns reproduce the files byte for byte on the same versions (the safetensors header's
 `__metadata__` is written in sorted order, see `fixture_util.canonicalize_header`). Each file is
 reloaded from its own config + params after writing and rerun; the outputs must be identical.
@@ -32,8 +44,11 @@ reloaded from its own config + params after writing and rerun; the outputs must 
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import json
 import sys
+import tempfile
 from pathlib import Path
 
 import torch
@@ -60,7 +75,9 @@ from fixture_util import (  # noqa: E402
     write_safetensors,
 )
 
-OUT_DIR = REPO_ROOT / "tests" / "fixtures" / "parity"
+OPTIONS = argparse.Namespace(
+    out_dir=REPO_ROOT / "tests" / "fixtures" / "parity", only=None, saved_keys=False
+)
 
 
 def gemma_config(**overrides) -> GemmaConfig:
@@ -141,8 +158,35 @@ def record_interpolate():
         torch.nn.functional.interpolate = original
 
 
-def save_case(case: str, kind: str, model, inputs: dict, outputs: dict, description: str) -> Path:
-    tensors = {f"param.{k}": v for k, v in state_dict_tensors(model).items()}
+def saved_tensors(model) -> dict[str, torch.Tensor]:
+    """The tensors `save_pretrained` writes, under the names it writes them."""
+    from safetensors.torch import load_file
+
+    with tempfile.TemporaryDirectory() as tmp:
+        model.save_pretrained(tmp, max_shard_size="1GB")
+        return load_file(str(Path(tmp) / "model.safetensors"))
+
+
+def flatten(lists: list[list[Path]]) -> list[Path]:
+    return [path for paths in lists for path in paths]
+
+
+def save_case(case: str, kind: str, model, inputs: dict, outputs: dict, description: str) -> list[Path]:
+    if OPTIONS.only is not None and case not in OPTIONS.only:
+        return []
+    paths = [write_case(case, kind, model, state_dict_tensors(model), "state_dict", inputs, outputs,
+                        description)]
+    saved = saved_tensors(model) if OPTIONS.saved_keys else {}
+    # Only where save_pretrained renames something; leaving a tied head out is no renaming.
+    if not set(saved) <= set(model.state_dict()):
+        paths.append(write_case(f"{case}_saved", kind, model, saved, "save_pretrained",
+                                inputs, outputs, description + " (params as save_pretrained names them)"))
+    return paths
+
+
+def write_case(case: str, kind: str, model, params: dict, keys: str, inputs: dict, outputs: dict,
+               description: str) -> Path:
+    tensors = {f"param.{k}": v for k, v in params.items()}
     tensors.update({f"input.{k}": v for k, v in inputs.items()})
     tensors.update({f"output.{k}": v.detach().float() for k, v in outputs.items()})
     meta = {
@@ -150,10 +194,11 @@ def save_case(case: str, kind: str, model, inputs: dict, outputs: dict, descript
         "case": case,
         "config": config_json(model.config),
         "description": description,
+        "keys": keys,
         "generator": "scripts/make_parity_fixtures.py",
         "versions": f"torch {torch.__version__}, transformers {transformers.__version__}",
     }
-    path = OUT_DIR / f"{case}.safetensors"
+    path = OPTIONS.out_dir / f"{case}.safetensors"
     write_safetensors(path, tensors, meta)
     for k, v in outputs.items():
         print(f"[{case}] output.{k} shape {tuple(v.shape)} max-abs {v.abs().max().item():.4f}")
@@ -193,7 +238,7 @@ def gemma_case(case: str, config: GemmaConfig, seed: int, description: str, posi
 
 def gemma_cases():
     paths = []
-    paths.append(gemma_case(
+    paths.extend(gemma_case(
         "gemma_mqa",
         gemma_config(num_attention_heads=4, num_key_value_heads=1, head_dim=16, hidden_size=32),
         seed=100,
@@ -204,7 +249,7 @@ def gemma_cases():
             "x/rms * (1 + w) with eps 1e-6; MLP is gelu_tanh(gate) * up -> down."
         ),
     ))
-    paths.append(gemma_case(
+    paths.extend(gemma_case(
         "gemma_gqa",
         gemma_config(num_attention_heads=4, num_key_value_heads=2, head_dim=16, hidden_size=48,
                      intermediate_size=56),
@@ -216,7 +261,7 @@ def gemma_cases():
         ),
     ))
     position_ids = torch.tensor([[3, 4, 5, 6, 9, 10, 11, 12], [5, 6, 7, 8, 9, 10, 15, 16]], dtype=torch.int64)
-    paths.append(gemma_case(
+    paths.extend(gemma_case(
         "gemma_position_ids",
         gemma_config(num_attention_heads=4, num_key_value_heads=1, head_dim=16, hidden_size=32),
         seed=300,
@@ -251,7 +296,7 @@ def siglip_case(case: str, config: SiglipVisionConfig, seed: int, description: s
 
 
 def siglip_cases():
-    return [
+    return flatten([
         siglip_case(
             "siglip_28",
             siglip_config(image_size=28),
@@ -274,7 +319,7 @@ def siglip_cases():
                 "Output last_hidden_state [2, 9, 32]."
             ),
         ),
-    ]
+    ])
 
 
 # --------------------------------------------------------------------------- dinov2
@@ -316,7 +361,7 @@ DINOV2_COMMON = (
 
 
 def dinov2_cases():
-    return [
+    return flatten([
         dinov2_case(
             "dinov2_native",
             dinov2_config(image_size=28),
@@ -351,7 +396,7 @@ def dinov2_cases():
             "downscale factor. This is the real use: DINOv2-L/14 is configured for 518 (37x37) and runs "
             "at 224 (16x16).",
         ),
-    ]
+    ])
 
 
 # --------------------------------------------------------------------------- paligemma
@@ -435,7 +480,7 @@ def paligemma_cases():
         "causally (prefix + earlier suffix). Positions are 1-indexed (HF default, input.position_ids = "
         "1..S, checked equal to passing none). attention_mask is all ones (no padding)."
     )
-    return [save_case("paligemma_tiny", "paligemma", model, inputs, {"logits": out.logits}, description)]
+    return save_case("paligemma_tiny", "paligemma", model, inputs, {"logits": out.logits}, description)
 
 
 MODEL_CLASSES = {
@@ -463,11 +508,14 @@ def verify(path: Path) -> None:
     for sub in ("text_config", "vision_config"):
         if hasattr(config, sub):
             getattr(config, sub)._attn_implementation = "eager"
-    model = model_cls(config).eval()
     params = {k[len("param."):]: v for k, v in tensors.items() if k.startswith("param.")}
-    expected_keys = set(model.state_dict())
-    assert set(params) == expected_keys, (set(params) ^ expected_keys)
-    model.load_state_dict(params, strict=True)
+    if meta.get("keys") == "save_pretrained":
+        model = from_saved(model_cls, config, params)
+    else:
+        model = model_cls(config).eval()
+        expected_keys = set(model.state_dict())
+        assert set(params) == expected_keys, (set(params) ^ expected_keys)
+        model.load_state_dict(params, strict=True)
     inputs = {n: tensors[f"input.{n}"] for n in input_names if f"input.{n}" in tensors}
     with torch.no_grad():
         out = getattr(model(**inputs, **({"use_cache": False} if meta["kind"] in ("gemma", "paligemma") else {})),
@@ -475,10 +523,38 @@ def verify(path: Path) -> None:
     assert torch.equal(out, tensors[f"output.{output_name}"]), f"{path.name}: rerun differs"
 
 
+def from_saved(model_cls, config, params: dict):
+    """The model `from_pretrained` builds from `params` saved as a checkpoint, insisting that no key
+    is missing or unexpected."""
+    from safetensors.torch import save_file
+
+    with tempfile.TemporaryDirectory() as tmp:
+        config.save_pretrained(tmp)
+        save_file(params, str(Path(tmp) / "model.safetensors"), metadata={"format": "pt"})
+        model, info = model_cls.from_pretrained(tmp, output_loading_info=True, attn_implementation="eager")
+    problems = {k: v for k, v in info.items() if v}
+    assert not problems, problems
+    return model.eval()
+
+
+def parse_args() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--out-dir", type=Path, default=OPTIONS.out_dir,
+                        help="where the files go (default: tests/fixtures/parity)")
+    parser.add_argument("--only", type=lambda s: set(s.split(",")),
+                        help="comma-separated case names to write (default: every case)")
+    parser.add_argument("--saved-keys", action="store_true",
+                        help="also write <case>_saved, its params under the names save_pretrained writes, "
+                             "where those differ from state_dict()'s")
+    parser.parse_args(namespace=OPTIONS)
+    OPTIONS.out_dir = OPTIONS.out_dir.resolve()
+
+
 def main() -> None:
+    parse_args()
     torch.set_num_threads(1)  # bit-reproducible reductions
     torch.use_deterministic_algorithms(True)
-    OUT_DIR.mkdir(parents=True, exist_ok=True)
+    OPTIONS.out_dir.mkdir(parents=True, exist_ok=True)
     paths = gemma_cases() + siglip_cases() + dinov2_cases() + paligemma_cases()
     print()
     total = 0
@@ -487,7 +563,7 @@ def main() -> None:
         path.chmod(0o644)
         print(describe_file(path, show_keys=4))
         total += path.stat().st_size
-    print(f"{len(paths)} files, {total} bytes in {OUT_DIR.relative_to(REPO_ROOT)}; each reloaded from "
+    print(f"{len(paths)} files, {total} bytes in {OPTIONS.out_dir.relative_to(REPO_ROOT)}; each reloaded from "
           f"its own config + params and rerun: outputs identical")
     assert total < 2_000_000 and all(p.stat().st_size < 300_000 for p in paths)
 

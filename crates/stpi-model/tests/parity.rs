@@ -1,7 +1,8 @@
 //! Numerical parity with HF transformers.
 //!
-//! Every `.safetensors` file in `tests/fixtures/parity/` (and in `$STPI_PARITY_DIR`, if set)
-//! holds a small random-weight HF model (`param.<HF key>`), its inputs (`input.*`) and the
+//! Every `.safetensors` file in `tests/fixtures/parity/` (written by transformers 5.0.0), in its
+//! subfolders (`transformers-5.27.1/`: the newest release, whose `state_dict()` and
+//! `save_pretrained` renamed modules) and in `$STPI_PARITY_DIR`, if set, holds a small random-weight HF model (`param.<HF key>`), its inputs (`input.*`) and the
 //! outputs HF computed (`output.*`), with the model class in metadata `kind` and its
 //! `config.to_dict()` in `config` (see `scripts/make_parity_fixtures.py`). The model is built
 //! from that config, loaded through the same import path real checkpoints use (no missing or
@@ -25,11 +26,13 @@ fn fixture_files() -> Vec<PathBuf> {
         dirs.push(PathBuf::from(extra));
     }
     let mut files = Vec::new();
-    for dir in dirs {
+    while let Some(dir) = dirs.pop() {
         let entries = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
         for entry in entries {
             let path = entry.expect("readable directory entry").path();
-            if path.extension().is_some_and(|e| e == "safetensors") {
+            if path.is_dir() {
+                dirs.push(path);
+            } else if path.extension().is_some_and(|e| e == "safetensors") {
                 files.push(path);
             }
         }
@@ -90,8 +93,11 @@ fn run_case(path: &Path, device: &Device) -> (String, f32) {
     let config: serde_json::Value =
         serde_json::from_str(&meta["config"]).expect("config metadata is JSON");
     let source = path.display().to_string();
+    // Which transformers wrote it: the generator records the versions.
+    let versions = meta.get("versions").map_or("", |v| v.as_str());
+    let transformers = versions.rsplit("transformers ").next().unwrap_or("?");
     let label = format!(
-        "{} ({kind})",
+        "{} ({kind}, transformers {transformers})",
         path.file_stem().unwrap_or_default().to_string_lossy()
     );
     let err = match kind.as_str() {
@@ -145,7 +151,7 @@ fn every_fixture_matches_hf_transformers() {
     for path in &files {
         let (label, err) = run_case(path, &device);
         let verdict = if err <= TOLERANCE { "ok" } else { "FAIL" };
-        println!("parity {label:<40} max |Δ| = {err:.3e}  {verdict}");
+        println!("parity {label:<56} max |Δ| = {err:.3e}  {verdict}");
         if err > TOLERANCE {
             failures.push(label);
         }

@@ -5,6 +5,20 @@
 //! a layout is a prefix table. Keys that a checkpoint carries but the model deliberately does
 //! not use (a tied LM head, SigLIP's pooling head, DINOv2's mask token) are listed with the
 //! reason, so that an import has no silent leftovers: anything else unmatched is "unexpected".
+//!
+//! Each layout accepts every naming generation a user's file may carry: the hub's files, and
+//! what transformers 5.0.0 and the newest release (5.27.1, the `transformers-5.27.1` parity
+//! fixtures) write from `state_dict()` and `save_pretrained`:
+//!
+//! | layout | hub / transformers < 4.52 | transformers ≥ 4.52 `state_dict()` | transformers ≥ 5.1 (after 5.0.0) |
+//! | --- | --- | --- | --- |
+//! | paligemma | `vision_tower.vision_model.`, `multi_modal_projector.`, `language_model.model.`, `language_model.lm_head.` | `model.vision_tower.vision_model.`, `model.multi_modal_projector.`, `model.language_model.`, `lm_head.` | `vision_model.` level gone: `(model.)vision_tower.embeddings.`, `….encoder.`, `….post_layernorm.` |
+//! | siglip | `vision_model.` | same | `embeddings.`, `encoder.`, `post_layernorm.`, `head.` |
+//! | dinov2 | `encoder.layer.N.attention.attention.{query,key,value}.`, `….attention.output.dense.` | same | `state_dict()`: `encoder.layer.N.attention.{q,k,v,o}_proj.`; `save_pretrained` still writes the legacy names |
+//! | gemma | `model.`, `lm_head.` | same | same |
+//! | pi05 | LeRobot's keys, with or without `model.`; the PaliGemma part as in the paligemma row | | |
+//!
+//! Every alias meets the same module path, so a file imports whichever generation wrote it.
 
 use std::fmt;
 use std::str::FromStr;
@@ -68,6 +82,11 @@ impl Layout {
                 &[
                     ("vision_model.head.", Ignore(SIGLIP_HEAD)),
                     ("vision_model.", To("vision.")),
+                    // transformers after 5.0: `SiglipVisionModel` without the level.
+                    ("head.", Ignore(SIGLIP_HEAD)),
+                    ("embeddings.", To("vision.embeddings.")),
+                    ("encoder.", To("vision.encoder.")),
+                    ("post_layernorm.", To("vision.post_layernorm.")),
                 ],
             ),
         }
@@ -140,12 +159,17 @@ fn route_prefixes(key: &str, rules: &[(&str, Rule)]) -> Route {
     Route::Unknown
 }
 
-/// Both the hub checkpoint's names and transformers ≥ 4.52's `state_dict()` names.
+/// The hub checkpoint's names, transformers ≥ 4.52's `state_dict()` names, and both without
+/// SigLIP's `vision_model.` level (transformers after 5.0). The longer prefixes come first.
 const PALIGEMMA_RULES: &[(&str, Rule)] = &[
     ("vision_tower.vision_model.head.", Ignore(SIGLIP_HEAD)),
     ("model.vision_tower.vision_model.head.", Ignore(SIGLIP_HEAD)),
     ("vision_tower.vision_model.", To("vision.")),
     ("model.vision_tower.vision_model.", To("vision.")),
+    ("vision_tower.head.", Ignore(SIGLIP_HEAD)),
+    ("model.vision_tower.head.", Ignore(SIGLIP_HEAD)),
+    ("vision_tower.", To("vision.")),
+    ("model.vision_tower.", To("vision.")),
     ("multi_modal_projector.linear.", To("vision_proj.")),
     ("model.multi_modal_projector.linear.", To("vision_proj.")),
     ("language_model.model.", To("llm.")),
@@ -193,6 +217,13 @@ fn route_pi05(key: &str) -> Route {
 const MASK_TOKEN: &str = "DINOv2's masked-image-modelling token, unused for feature extraction";
 
 fn route_dinov2(key: &str) -> Route {
+    if let Some(path) = dinov2_fused_names(key) {
+        return Route::Import(vec![Target {
+            path,
+            rows: None,
+            fallback: false,
+        }]);
+    }
     route_prefixes(
         key,
         &[
@@ -202,6 +233,26 @@ fn route_dinov2(key: &str) -> Route {
             ("layernorm.", To("geometry.encoder.layernorm.")),
         ],
     )
+}
+
+/// transformers after 5.0 names DINOv2's attention projections as its other ViTs do:
+/// `encoder.layer.N.attention.{q,k,v,o}_proj.*` for the legacy `attention.attention.{query,key,
+/// value}.*` and `attention.output.dense.*`.
+fn dinov2_fused_names(key: &str) -> Option<String> {
+    let rest = key.strip_prefix("encoder.layer.")?;
+    let (index, inner) = rest.split_once(".attention.")?;
+    index.parse::<usize>().ok()?;
+    let (projection, param) = inner.split_once('.')?;
+    let ours = match projection {
+        "q_proj" => "attention.query",
+        "k_proj" => "attention.key",
+        "v_proj" => "attention.value",
+        "o_proj" => "output.dense",
+        _ => return None,
+    };
+    Some(format!(
+        "geometry.encoder.encoder.layer.{index}.attention.{ours}.{param}"
+    ))
 }
 
 /// VGGT embeds the torch-hub DINOv2 (`dinov2_vitl14_reg`), whose names differ from HF's and
@@ -299,6 +350,56 @@ mod tests {
         };
         assert!(head[0].fallback && head[0].path == "llm.embed_tokens.weight");
         assert_eq!(Layout::PaliGemma.route("something.else"), Route::Unknown);
+    }
+
+    #[test]
+    fn every_naming_generation_meets_the_same_path() {
+        for (layout, legacy, newest) in [
+            (
+                Layout::Dinov2,
+                "encoder.layer.2.attention.attention.key.bias",
+                "encoder.layer.2.attention.k_proj.bias",
+            ),
+            (
+                Layout::Dinov2,
+                "encoder.layer.0.attention.output.dense.weight",
+                "encoder.layer.0.attention.o_proj.weight",
+            ),
+            (
+                Layout::Siglip,
+                "vision_model.encoder.layers.1.mlp.fc1.weight",
+                "encoder.layers.1.mlp.fc1.weight",
+            ),
+            (
+                Layout::PaliGemma,
+                "vision_tower.vision_model.post_layernorm.bias",
+                "vision_tower.post_layernorm.bias",
+            ),
+            (
+                Layout::PaliGemma,
+                "model.vision_tower.vision_model.embeddings.patch_embedding.weight",
+                "model.vision_tower.embeddings.patch_embedding.weight",
+            ),
+            (
+                Layout::Pi05,
+                "paligemma_with_expert.paligemma.model.vision_tower.vision_model.embeddings.position_embedding.weight",
+                "paligemma_with_expert.paligemma.model.vision_tower.embeddings.position_embedding.weight",
+            ),
+        ] {
+            assert_eq!(
+                single(layout.route(legacy)),
+                single(layout.route(newest)),
+                "{layout}: {newest}"
+            );
+        }
+        assert!(matches!(
+            Layout::Siglip.route("head.probe"),
+            Route::Ignore(_)
+        ));
+        assert!(matches!(
+            Layout::PaliGemma.route("vision_tower.head.mlp.fc1.weight"),
+            Route::Ignore(_)
+        ));
     }
 
     #[test]
