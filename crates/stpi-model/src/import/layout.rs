@@ -13,7 +13,7 @@
 //! | layout | hub / transformers < 4.52 | transformers ≥ 4.52 `state_dict()` | transformers ≥ 5.1 (after 5.0.0) |
 //! | --- | --- | --- | --- |
 //! | paligemma | `vision_tower.vision_model.`, `multi_modal_projector.`, `language_model.model.`, `language_model.lm_head.` | `model.vision_tower.vision_model.`, `model.multi_modal_projector.`, `model.language_model.`, `lm_head.` | `vision_model.` level gone: `(model.)vision_tower.embeddings.`, `….encoder.`, `….post_layernorm.` |
-//! | siglip | `vision_model.` | same | `embeddings.`, `encoder.`, `post_layernorm.`, `head.` |
+//! | siglip | `vision_model.` (the hub's `SiglipModel` files add `text_model.`, `logit_scale`, `logit_bias`: ignored) | same | `embeddings.`, `encoder.`, `post_layernorm.`, `head.` |
 //! | dinov2 | `encoder.layer.N.attention.attention.{query,key,value}.`, `….attention.output.dense.` | same | `state_dict()`: `encoder.layer.N.attention.{q,k,v,o}_proj.`; `save_pretrained` still writes the legacy names |
 //! | gemma | `model.`, `lm_head.` | same | same |
 //! | pi05 | LeRobot's keys, with or without `model.`; the PaliGemma part as in the paligemma row | | |
@@ -82,6 +82,10 @@ impl Layout {
                 &[
                     ("vision_model.head.", Ignore(SIGLIP_HEAD)),
                     ("vision_model.", To("vision.")),
+                    // The hub's `google/siglip-*` files hold the whole `SiglipModel`.
+                    ("text_model.", Ignore(SIGLIP_TEXT)),
+                    ("logit_scale", Ignore(SIGLIP_TEXT)),
+                    ("logit_bias", Ignore(SIGLIP_TEXT)),
                     // transformers after 5.0: `SiglipVisionModel` without the level.
                     ("head.", Ignore(SIGLIP_HEAD)),
                     ("embeddings.", To("vision.embeddings.")),
@@ -142,6 +146,7 @@ enum Rule {
 use Rule::{Fallback, Ignore, To};
 
 const SIGLIP_HEAD: &str = "SigLIP's attention-pooling head; PaliGemma uses the patch tokens";
+const SIGLIP_TEXT: &str = "SigLIP's text tower and contrastive scale; ST-π uses the image tower";
 
 fn route_prefixes(key: &str, rules: &[(&str, Rule)]) -> Route {
     for (from, rule) in rules {
@@ -396,6 +401,12 @@ mod tests {
             Layout::Siglip.route("head.probe"),
             Route::Ignore(_)
         ));
+        for whole_siglip_model in ["text_model.head.weight", "logit_scale", "logit_bias"] {
+            assert!(matches!(
+                Layout::Siglip.route(whole_siglip_model),
+                Route::Ignore(_)
+            ));
+        }
         assert!(matches!(
             Layout::PaliGemma.route("vision_tower.head.mlp.fc1.weight"),
             Route::Ignore(_)
