@@ -10,6 +10,7 @@ use stpi_model::ModelError;
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::{Dinov2, Dinov2Config};
 use stpi_model::gemma::{Gemma, GemmaConfig};
+use stpi_model::import::publish::{PublishReport, save_published};
 use stpi_model::import::{Checkpoint, ImportReport, Layout, import_into, save_safetensors};
 use stpi_model::mixture::{ExpertTokens, joint_forward};
 use stpi_model::paligemma::{PaliGemma, PaliGemmaConfig};
@@ -233,6 +234,20 @@ impl Imported {
             Imported::Dinov2(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
             Imported::Gemma(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
             Imported::Siglip(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
+        }
+    }
+
+    /// Writes the weights under `layout`'s published names (`layout` is the one imported from,
+    /// or one whose parameters the model holds).
+    pub fn publish(&self, layout: Layout, path: &Path) -> Result<PublishReport, ModelError> {
+        let metadata = Some([("format".to_string(), "pt".to_string())].into());
+        let scope = scope(layout);
+        match self {
+            Imported::PaliGemma(m) => save_published(m.as_ref(), layout, scope, path, metadata),
+            Imported::Pi05(m) => save_published(m.as_ref(), layout, scope, path, metadata),
+            Imported::Dinov2(m) => save_published(m.as_ref(), layout, scope, path, metadata),
+            Imported::Gemma(m) => save_published(m.as_ref(), layout, scope, path, metadata),
+            Imported::Siglip(m) => save_published(m.as_ref(), layout, scope, path, metadata),
         }
     }
 

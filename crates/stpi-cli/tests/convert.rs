@@ -117,6 +117,74 @@ fn export_then_native_import_round_trips_bit_exactly() {
     assert_eq!(a, b);
 }
 
+/// Imported, written under the same layout's published names, and imported again: every
+/// parameter comes back bit for bit, with no key missing or unexpected.
+#[test]
+fn published_layouts_round_trip_bit_exactly() {
+    let device = Device::default();
+    for (layout, dir, file, model_config) in [
+        (
+            Layout::PaliGemma,
+            "paligemma",
+            "model.safetensors.index.json",
+            None,
+        ),
+        (
+            Layout::Pi05,
+            "pi05",
+            "model.safetensors",
+            Some("stpi_model.json"),
+        ),
+        (Layout::Dinov2, "dinov2", "model.safetensors", None),
+    ] {
+        let model = strict_import(layout, dir, model_config);
+        let out = tempdir().join(format!("published-{dir}"));
+        std::fs::create_dir_all(&out).unwrap();
+        let report = model
+            .publish(layout, &out.join("model.safetensors"))
+            .unwrap();
+        assert!(report.left_out.is_empty(), "{layout}: {report}");
+        // The hub file's names, less only the one tensor no model here has (π0.5's unused
+        // expert LM head).
+        let hub = Checkpoint::open(&fixture(dir).join(file)).unwrap();
+        let published = Checkpoint::open(&out.join("model.safetensors")).unwrap();
+        let missing: Vec<_> = hub.keys().filter(|k| published.get(k).is_none()).collect();
+        let expected: &[&str] = match layout {
+            Layout::Pi05 => &["paligemma_with_expert.gemma_expert.lm_head.weight"],
+            _ => &[],
+        };
+        assert_eq!(missing, expected, "{layout}");
+        assert_eq!(
+            published.keys().count(),
+            hub.keys().count() - expected.len()
+        );
+        for side_file in ["config.json", "stpi_model.json"] {
+            let from = fixture(dir).join(side_file);
+            if from.exists() {
+                std::fs::copy(&from, out.join(side_file)).unwrap();
+            }
+        }
+        let config = model_config.map(|c| out.join(c));
+        let (reloaded, import_report) =
+            import(layout, &out, config.as_deref(), &device).unwrap_or_else(|e| panic!("{e}"));
+        import_report
+            .strict()
+            .unwrap_or_else(|e| panic!("{layout}: {e}"));
+        assert_eq!(parameters(&model), parameters(&reloaded), "{layout}");
+    }
+}
+
+fn parameters(model: &Imported) -> std::collections::BTreeMap<String, (Vec<usize>, Vec<u8>)> {
+    use stpi_model::import::export::collect_parameters;
+    match model {
+        Imported::PaliGemma(m) => collect_parameters(m.as_ref(), ""),
+        Imported::Pi05(m) => collect_parameters(m.as_ref(), ""),
+        Imported::Dinov2(m) => collect_parameters(m.as_ref(), ""),
+        Imported::Gemma(m) => collect_parameters(m.as_ref(), ""),
+        Imported::Siglip(m) => collect_parameters(m.as_ref(), ""),
+    }
+}
+
 fn tempdir() -> PathBuf {
     let dir = std::env::temp_dir().join(format!(
         "stpi-convert-test-{}-{:?}",

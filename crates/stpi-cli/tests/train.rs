@@ -11,6 +11,8 @@ use std::process::{Command, Output, Stdio};
 
 use safetensors::SafeTensors;
 use stpi_model::groups::Group;
+use stpi_model::import::Layout;
+use stpi_model::import::layout::Route;
 use stpi_train::checkpoint::{self, PAUSE_ENV};
 use stpi_train::metrics;
 use stpi_train::stage::Stage;
@@ -216,6 +218,41 @@ fn the_three_smoke_stages_chain_and_freezing_holds() {
     let base = tensors(&c3);
     let q = "llm.layers.0.self_attn.q_proj.weight";
     assert_ne!(merged.tensor(q).unwrap().data(), base[q].as_slice());
+
+    // Under π0.5's published names: the merged VLM projection under LeRobot's key, every name
+    // routed by the pi05 import, and ST-π's own parts reported as left out.
+    let published = dir.join("pi05.safetensors");
+    let out = Command::new(convert)
+        .args([
+            "export",
+            s3.to_str().unwrap(),
+            "--layout",
+            "pi05",
+            "--output",
+        ])
+        .arg(&published)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains("no place for fusion") && text(&out).contains("geometry"),
+        "{}",
+        text(&out)
+    );
+    let bytes = std::fs::read(&published).unwrap();
+    let pi05 = SafeTensors::deserialize(&bytes).unwrap();
+    let lerobot_q =
+        "paligemma_with_expert.paligemma.model.language_model.layers.0.self_attn.q_proj.weight";
+    assert_eq!(
+        pi05.tensor(lerobot_q).unwrap().data(),
+        merged.tensor(q).unwrap().data()
+    );
+    for name in pi05.names() {
+        assert!(
+            matches!(Layout::Pi05.route(name), Route::Import(_)),
+            "{name}"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 use stpi_cli::convert::import;
 use stpi_cli::device::DeviceChoice;
 use stpi_cli::exit::fail;
+use stpi_model::import::publish::save_published;
 use stpi_model::import::{Checkpoint, Layout, layout::Route, save_safetensors};
 use stpi_train::trained::Trained;
 
@@ -29,6 +30,8 @@ use stpi_train::trained::Trained;
 ///   stpi-convert import --layout paligemma /data/paligemma-3b-pt-224 --output weights/paligemma.safetensors
 ///
 ///   stpi-convert export runs/stage3 --output stpi-stage3.safetensors
+///
+///   stpi-convert export runs/stage3 --layout pi05 --output pi05/model.safetensors
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
@@ -63,12 +66,18 @@ enum Command {
         device: DeviceChoice,
     },
     /// Write a trained run's weights as one safetensors file, LoRA adapters merged into the
-    /// VLM's projections (the file loads with `--layout native` into a model without LoRA).
+    /// VLM's projections. `native` (the default) keeps ST-π's module paths and loads back with
+    /// `import --layout native`; a published layout (paligemma, pi05, dinov2, gemma, siglip)
+    /// writes the parts that layout holds under the names its hub files use, so the file loads
+    /// with HF `from_pretrained` or LeRobot, and back with `import --layout <it>`.
     Export {
         /// A run folder (its latest checkpoint) or a checkpoint folder.
         checkpoint: PathBuf,
         #[arg(long)]
         output: PathBuf,
+        /// The names to write under.
+        #[arg(long, default_value = "native")]
+        layout: Layout,
     },
     /// List a checkpoint's tensors with dtype and shape, and where each layout would put them.
     Inspect {
@@ -119,11 +128,22 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
-        Command::Export { checkpoint, output } => {
+        Command::Export {
+            checkpoint,
+            output,
+            layout,
+        } => {
             let trained =
                 Trained::load(&checkpoint, &Device::default()).map_err(|e| e.to_string())?;
             let tmp = output.with_extension("safetensors.tmp");
-            save_safetensors(&trained.model, &tmp, "", None).map_err(|e| e.to_string())?;
+            if layout == Layout::Native {
+                save_safetensors(&trained.model, &tmp, "", None).map_err(|e| e.to_string())?;
+            } else {
+                let metadata = Some([("format".to_string(), "pt".to_string())].into());
+                let report = save_published(&trained.model, layout, "", &tmp, metadata)
+                    .map_err(|e| format!("--layout {layout}: {e}"))?;
+                println!("{layout}: {report}");
+            }
             std::fs::rename(&tmp, &output).map_err(|e| format!("{}: {e}", output.display()))?;
             println!(
                 "wrote {} from {} (step {}{})",

@@ -43,7 +43,15 @@ pub fn save_safetensors<M: Module>(
     prefix: &str,
     metadata: Option<std::collections::HashMap<String, String>>,
 ) -> Result<(), ModelError> {
-    let tensors = collect_parameters(module, prefix);
+    write_tensors(collect_parameters(module, prefix), path, metadata)
+}
+
+/// Writes f32 `tensors` (name → shape, little-endian bytes) to `path`.
+pub(crate) fn write_tensors(
+    tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
+    path: &Path,
+    metadata: Option<std::collections::HashMap<String, String>>,
+) -> Result<(), ModelError> {
     let views: Vec<(String, Bytes)> = tensors
         .into_iter()
         .map(|(name, (shape, data))| (name, Bytes { shape, data }))

@@ -4,7 +4,7 @@
 //! any float dtype to f32; [`layout`] says, for each published key, which of our module paths it
 //! fills (or why it is ignored); [`loader`] walks a module and fills every parameter, checking
 //! shapes and reporting what is missing or left over; [`export`] writes a module back out under
-//! its own paths.
+//! its own paths, and [`publish`] under a published layout's names.
 
 use burn::module::{LoraAdapter, Reparameterization};
 
@@ -12,6 +12,7 @@ pub mod checkpoint;
 pub mod export;
 pub mod layout;
 pub mod loader;
+pub mod publish;
 
 pub use checkpoint::Checkpoint;
 pub use export::save_safetensors;
