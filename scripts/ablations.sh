@@ -42,7 +42,7 @@ section() { # title, config names...
 }
 
 section "Prompt mask (high-level spatiotemporal attention)" mask-none mask-bidirectional mask-causal
-section "Decomposition granularity K" k-1 k-2 k-3
+section "Decomposition granularity K" k-1 k-2 k-3 k-4
 section "Observation modality" obs-2d obs-3d obs-4d
 section "Motion generators" gen-spatial gen-temporal gen-both
 
