@@ -210,6 +210,29 @@ fn values_no_one_means_are_refused_with_the_bound() {
     }
 }
 
+/// `[phases.loss] reduction` reaches the phase's objective, and only the two reductions exist.
+#[test]
+fn the_loss_reduction_is_a_phase_setting() {
+    // Array tables replace the included ones: this is stage 1's phase with another reduction.
+    let phase = |name: &str, reduction: &str| {
+        over_stage1(
+            name,
+            &format!(
+                "\n[[phases]]\nrecipe = \"1\"\nsteps = 8\n[phases.loss]\nreduction = {reduction}\n"
+            ),
+        )
+    };
+    let (ok, text) = dry(&phase("sum.toml", "\"sum\""), &[]);
+    assert!(ok && text.contains("reduction: Sum"), "{text}");
+    let (ok, text) = dry(&root().join("configs/smoke/stage3.toml"), &[]);
+    assert!(ok && text.contains("reduction: Mean"), "{text}");
+    let (ok, text) = dry(&phase("norm.toml", "\"l2\""), &[]);
+    assert!(
+        !ok && text.contains("norm.toml:7") && text.contains("`mean`") && text.contains("`sum`"),
+        "{text}"
+    );
+}
+
 #[test]
 fn an_include_that_cannot_be_read_names_the_including_file_and_line() {
     let c = write(

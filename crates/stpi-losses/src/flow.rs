@@ -5,6 +5,7 @@ use burn::tensor::{Bool, Tensor};
 
 use crate::error::{LossError, expect_dims};
 use crate::masked::masked_mean;
+use crate::reduction::{Reduction, masked_item_sum};
 
 /// Which of the (padded) action dims are real: one mask shared by the batch, or one per sample
 /// when a batch mixes embodiments.
@@ -28,8 +29,9 @@ impl From<Tensor<2, Bool>> for ActionDimMask {
     }
 }
 
-/// L_AE: mean of (v − u)² over the valid (step, dim) pairs, i.e. the steps inside the current
-/// sub-task times the real action dims; 0 when there are none.
+/// L_AE: (v − u)² over the valid (step, dim) pairs, i.e. the steps inside the current sub-task
+/// times the real action dims, by `reduction`: their mean, or each sample's squared L2 norm
+/// averaged over the samples; 0 when there are none.
 ///
 /// v, u: `[batch, horizon, action_dim]`, valid_steps: `[batch, horizon]`,
 /// dims: `[action_dim]` or `[batch, action_dim]`
@@ -38,6 +40,7 @@ pub fn flow_matching_loss(
     u: Tensor<3>,
     valid_steps: Tensor<2, Bool>,
     dims: impl Into<ActionDimMask>,
+    reduction: Reduction,
 ) -> Result<Tensor<1>, LossError> {
     let [batch, horizon, action_dim] = v.dims();
     expect_dims(
@@ -73,7 +76,15 @@ pub fn flow_matching_loss(
         .unsqueeze_dim::<3>(2)
         .expand(shape)
         .bool_and(dims.expand(shape));
-    Ok(masked_mean(v - u, valid, |diff| diff.square()))
+    Ok(match reduction {
+        Reduction::Mean => masked_mean(v - u, valid, |diff| diff.square()),
+        Reduction::Sum => {
+            let chunks = [batch, horizon * action_dim];
+            masked_item_sum((v - u).reshape(chunks), valid.reshape(chunks), |diff| {
+                diff.square()
+            })
+        }
+    })
 }
 
 /// The noisy actions the expert sees and the velocity it must predict.
@@ -133,18 +144,44 @@ mod tests {
         let first_step = Tensor::<2, Bool>::from_data([[true, false]], &device);
 
         let all_dims = Tensor::<1, Bool>::from_data([true, true], &device);
-        let loss = flow_matching_loss(v.clone(), u.clone(), first_step.clone(), all_dims);
+        let loss = flow_matching_loss(
+            v.clone(),
+            u.clone(),
+            first_step.clone(),
+            all_dims,
+            Reduction::Mean,
+        );
         assert_eq!(loss.unwrap().into_scalar::<f32>(), 2.5);
 
         let first_dim = Tensor::<2, Bool>::from_data([[true, false]], &device);
-        let loss = flow_matching_loss(v.clone(), u.clone(), first_step, first_dim);
+        let loss = flow_matching_loss(v.clone(), u.clone(), first_step, first_dim, Reduction::Mean);
         assert_eq!(loss.unwrap().into_scalar::<f32>(), 1.0);
 
         // Both steps, second dim only: (4 + 16) / 2.
         let both_steps = Tensor::<2, Bool>::from_data([[true, true]], &device);
         let second_dim = Tensor::<1, Bool>::from_data([false, true], &device);
-        let loss = flow_matching_loss(v, u, both_steps, second_dim);
+        let loss = flow_matching_loss(v, u, both_steps, second_dim, Reduction::Mean);
         assert_eq!(loss.unwrap().into_scalar::<f32>(), 10.0);
+    }
+
+    #[test]
+    fn sum_is_each_chunk_squared_norm_averaged_over_samples_by_hand() {
+        let device = Device::flex();
+        // Sample 0: v − u = [[1, 2], [3, 4]], both steps and dims valid: 1 + 4 + 9 + 16 = 30.
+        // Sample 1: [[2, 2], [2, 2]] with only step 0 valid: 4 + 4 = 8. (30 + 8) / 2 = 19.
+        let v = Tensor::<3>::zeros([2, 2, 2], &device);
+        let u = Tensor::from_data(
+            [[[1.0, 2.0], [3.0, 4.0]], [[2.0, 2.0], [2.0, 2.0]]],
+            &device,
+        );
+        let steps = Tensor::<2, Bool>::from_data([[true, true], [true, false]], &device);
+        let dims = Tensor::<1, Bool>::from_data([true, true], &device);
+        let loss = flow_matching_loss(v.clone(), u.clone(), steps, dims.clone(), Reduction::Sum);
+        assert_eq!(loss.unwrap().into_scalar::<f32>(), 19.0);
+        // A sample with no valid step is not an item: only sample 0 counts.
+        let steps = Tensor::<2, Bool>::from_data([[true, true], [false, false]], &device);
+        let loss = flow_matching_loss(v, u, steps, dims, Reduction::Sum);
+        assert_eq!(loss.unwrap().into_scalar::<f32>(), 30.0);
     }
 
     #[test]
@@ -153,7 +190,7 @@ mod tests {
         let (v, u) = one_sample(&device);
         let steps = Tensor::<2, Bool>::from_data([[true, true]], &device);
         let dims = Tensor::<1, Bool>::from_data([true, true, true], &device);
-        let error = flow_matching_loss(v, u, steps, dims).unwrap_err();
+        let error = flow_matching_loss(v, u, steps, dims, Reduction::Mean).unwrap_err();
         assert_eq!(
             error.to_string(),
             "dims: expected shape [2] ([action_dim] of v), found [3]"

@@ -5,9 +5,11 @@ use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{LossError, expect_dims};
+use crate::reduction::Reduction;
 
-/// The λ of SPEC §4. The default is the paper's full recipe (stage 3); earlier stages set the
-/// terms they do not train to 0.
+/// The λ of SPEC §4 and how the regression and flow terms reduce before they apply. The default
+/// is the paper's full recipe (stage 3) on per-element means; earlier stages set the terms they
+/// do not train to 0.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
@@ -21,6 +23,8 @@ pub struct LossWeights {
     pub vlm: f32,
     /// λ_2, on the flow-matching loss L_AE.
     pub flow: f32,
+    /// Per-element means (openpi's) or the paper's norms for L_s and L_AE.
+    pub reduction: Reduction,
 }
 
 impl Default for LossWeights {
@@ -31,6 +35,7 @@ impl Default for LossWeights {
             temporal: 5.0,
             vlm: 1.0,
             flow: 10.0,
+            reduction: Reduction::Mean,
         }
     }
 }
@@ -206,6 +211,7 @@ mod tests {
             temporal: 0.0,
             vlm: 1.0,
             flow: 0.0,
+            reduction: Reduction::Mean,
         };
         let terms = LossTerms {
             spatial: Some(scalar(0.75, &device)),

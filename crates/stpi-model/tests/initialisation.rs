@@ -5,7 +5,7 @@
 //! near 50 nats instead.
 
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
-use stpi_losses::{caption_cross_entropy, flow_matching_loss, flow_pair};
+use stpi_losses::{Reduction, caption_cross_entropy, flow_matching_loss, flow_pair};
 use stpi_model::flow::seeded_noise;
 use stpi_model::stpi::StPiConfig;
 use stpi_model::synthetic::synthetic_inputs;
@@ -62,7 +62,7 @@ fn a_fresh_model_starts_at_the_losses_of_an_untrained_one() {
         &device,
     );
     let all_dims = Tensor::<1, Bool>::from_data(TensorData::new(vec![true; dims], [dims]), &device);
-    let flow: f32 = flow_matching_loss(velocity, pair.velocity, steps, all_dims)
+    let flow: f32 = flow_matching_loss(velocity, pair.velocity, steps, all_dims, Reduction::Mean)
         .unwrap()
         .into_scalar();
     // v = W·h + b reads the expert's last norm, whose output h has mean square 1 over its d

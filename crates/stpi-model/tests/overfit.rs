@@ -9,8 +9,8 @@ use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::ChaCha8Rng;
 use stpi_losses::{
-    LossTerms, LossWeights, caption_cross_entropy, flow_matching_loss, flow_pair, spatial_l1,
-    temporal_l1, weighted_total,
+    LossTerms, LossWeights, Reduction, caption_cross_entropy, flow_matching_loss, flow_pair,
+    spatial_l1, temporal_l1, weighted_total,
 };
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
@@ -94,6 +94,7 @@ fn losses(m: &StPi, f: &Fixed, tau: &[f32], noise: Tensor<3>) -> [Tensor<1>; 4] 
         readout.spatial,
         f.spatial.clone(),
         all(vec![b, k, 6]).reshape([b, k, 6]),
+        Reduction::Mean,
     )
     .unwrap();
     let temporal = temporal_l1(
@@ -110,6 +111,7 @@ fn losses(m: &StPi, f: &Fixed, tau: &[f32], noise: Tensor<3>) -> [Tensor<1>; 4] 
         pair.velocity,
         all(vec![b, h]).reshape([b, h]),
         all(vec![a]),
+        Reduction::Mean,
     )
     .unwrap();
     [lm, spatial, temporal, flow]

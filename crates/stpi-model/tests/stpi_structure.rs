@@ -316,7 +316,9 @@ fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
     let readout = m.readout(&m.plan(&obs, text));
     let target = Tensor::<3>::zeros(readout.spatial.dims(), &device);
     let valid = Tensor::<3, Int>::ones(readout.spatial.dims(), &device).bool();
-    let loss = stpi_losses::spatial_l1(readout.spatial, target, valid).unwrap();
+    let loss =
+        stpi_losses::spatial_l1(readout.spatial, target, valid, stpi_losses::Reduction::Mean)
+            .unwrap();
     let grads = loss.backward();
     let mut check = GradientCheck {
         grads: &grads,

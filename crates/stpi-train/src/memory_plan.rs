@@ -507,6 +507,7 @@ mod tests {
         temporal: 0.0,
         vlm: 1.0,
         flow: 0.0,
+        reduction: stpi_losses::Reduction::Mean,
     };
 
     #[test]

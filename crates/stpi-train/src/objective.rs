@@ -63,6 +63,7 @@ pub fn objective(
                 readout.spatial,
                 t.spatial.clone(),
                 t.spatial_mask.clone(),
+                weights.reduction,
             )?);
         }
         if weights.temporal > 0.0 {
@@ -89,6 +90,7 @@ pub fn objective(
             pair.velocity,
             t.step_mask.clone(),
             t.dim_mask.clone(),
+            weights.reduction,
         )?);
     }
     weighted_total(weights, terms)

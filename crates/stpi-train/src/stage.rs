@@ -6,7 +6,7 @@ use std::fmt;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use stpi_losses::LossWeights;
+use stpi_losses::{LossWeights, Reduction};
 use stpi_model::groups::Group;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,6 +51,7 @@ impl Stage {
             temporal,
             vlm: 1.0,
             flow: 0.0,
+            reduction: Reduction::Mean,
         };
         match self {
             Stage::RepresentationAlignment => vlm(0.0, 1.0, 0.0),

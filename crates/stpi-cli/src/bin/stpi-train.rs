@@ -173,11 +173,12 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
         .map_or(0, |l| l.parameters(&model_config.llm));
     for (i, phase) in phases.iter().enumerate() {
         println!(
-            "# phase {} of {}: recipe {}, {} steps",
+            "# phase {} of {}: recipe {}, {} steps, losses {:?}",
             i + 1,
             phases.len(),
             phase.recipe,
-            phase.steps
+            phase.steps,
+            phase.loss
         );
         print!("{}", group_table(&model, &phase.trainable, lora));
     }

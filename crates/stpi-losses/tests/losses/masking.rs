@@ -3,7 +3,7 @@
 //! gradient of the valid elements bit-identical. With nothing valid a loss is exactly 0.
 
 use burn::tensor::{Device, Tensor};
-use stpi_losses::{caption_cross_entropy, flow_matching_loss, spatial_l1, temporal_l1};
+use stpi_losses::{Reduction, caption_cross_entropy, flow_matching_loss, spatial_l1, temporal_l1};
 
 use crate::data::*;
 use crate::support::{autodiff_device, float, grad, int, mask, replace_masked};
@@ -92,7 +92,13 @@ fn spatial_mask_hides_elements() {
     let l1 = |target: Vec<f32>, valid: Vec<bool>| {
         move |pred, device: &Device| {
             let target = float(&target, SPATIAL_SHAPE, device);
-            spatial_l1(pred, target, mask(&valid, SPATIAL_SHAPE, device)).unwrap()
+            spatial_l1(
+                pred,
+                target,
+                mask(&valid, SPATIAL_SHAPE, device),
+                Reduction::Mean,
+            )
+            .unwrap()
         }
     };
     let nan_target = replace_masked(&SPATIAL_TARGET, &SPATIAL_VALID, f32::NAN);
@@ -164,7 +170,7 @@ fn flow_masks_hide_padded_steps_and_dims() {
             let u = float(&u, FLOW_SHAPE, device);
             let steps = mask(&steps, [batch, horizon], device);
             let dims = mask(&FLOW_DIMS_SHARED, [action_dim], device);
-            flow_matching_loss(v, u, steps, dims).unwrap()
+            flow_matching_loss(v, u, steps, dims, Reduction::Mean).unwrap()
         }
     };
     assert_hidden(

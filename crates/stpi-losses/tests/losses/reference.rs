@@ -6,8 +6,8 @@
 
 use burn::tensor::Device;
 use stpi_losses::{
-    LossTerms, LossWeights, TokenAccuracy, caption_cross_entropy, caption_token_accuracy,
-    flow_matching_loss, flow_pair, spatial_l1, temporal_l1, weighted_total,
+    LossTerms, LossWeights, Reduction, TokenAccuracy, caption_cross_entropy,
+    caption_token_accuracy, flow_matching_loss, flow_pair, spatial_l1, temporal_l1, weighted_total,
 };
 
 use crate::data::*;
@@ -68,6 +68,7 @@ fn spatial_l1_matches_pytorch() {
         pred.clone(),
         float(&SPATIAL_TARGET, SPATIAL_SHAPE, &device),
         mask(&SPATIAL_VALID, SPATIAL_SHAPE, &device),
+        Reduction::Mean,
     )
     .unwrap();
     let grads = loss.backward();
@@ -111,7 +112,8 @@ fn flow_matching_loss_matches_pytorch() {
     let steps = mask(&FLOW_STEPS, [batch, horizon], &device);
 
     let shared = mask(&FLOW_DIMS_SHARED, [action_dim], &device);
-    let loss = flow_matching_loss(v.clone(), u.clone(), steps.clone(), shared).unwrap();
+    let loss =
+        flow_matching_loss(v.clone(), u.clone(), steps.clone(), shared, Reduction::Mean).unwrap();
     let grads = loss.backward();
     assert_rel(
         "L_AE, shared dims",
@@ -122,7 +124,7 @@ fn flow_matching_loss_matches_pytorch() {
     assert_all_close("dL_AE/dv", &grad(&v, &grads), &FLOW_GRAD_SHARED, RTOL, ATOL);
 
     let per_sample = mask(&FLOW_DIMS_PER_SAMPLE, [batch, action_dim], &device);
-    let loss = flow_matching_loss(v, u, steps, per_sample).unwrap();
+    let loss = flow_matching_loss(v, u, steps, per_sample, Reduction::Mean).unwrap();
     assert_rel(
         "L_AE, per-sample dims",
         loss.into_scalar(),
@@ -163,6 +165,7 @@ fn weighted_total_matches_pytorch() {
                 float(&SPATIAL_PRED, SPATIAL_SHAPE, &device),
                 float(&SPATIAL_TARGET, SPATIAL_SHAPE, &device),
                 mask(&SPATIAL_VALID, SPATIAL_SHAPE, &device),
+                Reduction::Mean,
             )
             .unwrap(),
         ),
@@ -180,6 +183,7 @@ fn weighted_total_matches_pytorch() {
                 float(&FLOW_U, FLOW_SHAPE, &device),
                 mask(&FLOW_STEPS, [FLOW_SHAPE[0], horizon], &device),
                 mask(&FLOW_DIMS_SHARED, [action_dim], &device),
+                Reduction::Mean,
             )
             .unwrap(),
         ),

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 use stpi_config::Preset;
 use stpi_data::config::DataConfig;
+use stpi_losses::Reduction;
 use stpi_model::dual_generator::Generators;
 use stpi_model::fusion::Observation;
 use stpi_model::lora::LoraConfig;
@@ -90,6 +91,9 @@ pub struct LossOverride {
     pub temporal: Option<f32>,
     pub vlm: Option<f32>,
     pub flow: Option<f32>,
+    /// `"mean"` (the default: per-element means, as openpi) or `"sum"` (the paper's L1 and
+    /// squared-L2 norms) for L_s and L_AE.
+    pub reduction: Option<Reduction>,
 }
 
 /// AdamW with decoupled weight decay (PyTorch's `torch.optim.AdamW`), global-norm clipping.

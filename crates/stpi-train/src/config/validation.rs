@@ -183,6 +183,9 @@ impl LoadedConfig {
                 *slot = value;
             }
         }
+        if let Some(reduction) = o.reduction {
+            loss.reduction = reduction;
+        }
         loss.validate()
             .map_err(|e| self.error(&at("loss"), e.to_string()))?;
         let vlm = loss.vlm * (loss.lm + loss.spatial + loss.temporal);
