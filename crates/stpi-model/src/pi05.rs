@@ -4,8 +4,6 @@
 //! fields carry ST-π's group names (SPEC §3.1) and a `lerobot/pi05_base` checkpoint imports into
 //! this module with no leftovers.
 
-use std::f64::consts::PI;
-
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::silu;
@@ -109,8 +107,12 @@ impl ActionIo {
 }
 
 /// openpi's `posemb_sincos`: periods geometric from `min_period` to `max_period`, `[sin, cos]`.
-/// Computed on the host in f64: angles reach 2π/4e-3 ≈ 1571 rad, where f32 products would
-/// already be off by ~1e-4.
+///
+/// Rounded as openpi's JAX computes it, every step in f32 (`linspace`, the power, `1/period·2·π`,
+/// `t·frequency`); only sin/cos of the f32 angle are taken in f64. Angles reach 2π/4e-3 ≈ 1571 rad,
+/// so an exact (f64) angle differs from openpi's f32 one by up to ~1e-4 rad, and the expert was
+/// trained on openpi's: measured against openpi's own `posemb_sincos`, the f64 embedding was off
+/// by 8e-5 and put a sampled velocity 1.5e-4 away (tests/openpi_parity.rs).
 ///
 /// t: one time per sample → [batch, width]
 pub fn sincos_time_embedding(
@@ -121,19 +123,18 @@ pub fn sincos_time_embedding(
     device: &Device,
 ) -> Tensor<2> {
     let half = width / 2;
+    // `linspace(0, 1, half)` in f32 is `i / (half − 1)`, one rounding.
+    let divisor = half.saturating_sub(1).max(1) as f32;
+    let ratio = (max_period / min_period) as f32;
+    let frequencies: Vec<f32> = (0..half)
+        .map(|i| {
+            let period = min_period as f32 * ratio.powf(i as f32 / divisor);
+            1.0 / period * 2.0 * std::f32::consts::PI
+        })
+        .collect();
     let mut values = Vec::with_capacity(t.len() * width);
     for &time in t {
-        let angles: Vec<f64> = (0..half)
-            .map(|i| {
-                let fraction = if half > 1 {
-                    i as f64 / (half - 1) as f64
-                } else {
-                    0.0
-                };
-                let period = min_period * (max_period / min_period).powf(fraction);
-                f64::from(time) * 2.0 * PI / period
-            })
-            .collect();
+        let angles: Vec<f64> = frequencies.iter().map(|&f| f64::from(time * f)).collect();
         values.extend(angles.iter().map(|a| a.sin() as f32));
         values.extend(angles.iter().map(|a| a.cos() as f32));
     }
