@@ -7,13 +7,13 @@
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::silu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Bool, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use stpi_kernels::linear;
 
 use crate::error::ModelError;
 use crate::gemma::{Gemma, GemmaConfig};
-use crate::mixture::check_compatible;
+use crate::mixture::{ExpertTokens, KvCache, check_compatible, joint_forward};
 use crate::paligemma::{PaliGemma, PaliGemmaConfig};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -104,6 +104,214 @@ impl ActionIo {
             silu(linear(&self.time_mlp_in, emb)),
         ))
     }
+}
+
+/// What π0.5 reads of an observation (openpi's `Observation` after `preprocess_observation`).
+pub struct Pi05Observation {
+    /// One [batch, 3, height, width] image per camera, in [−1, 1].
+    pub images: Vec<Tensor<4>>,
+    /// Per camera, whether each sample has that image; a missing one's tokens are masked out.
+    pub image_masks: Vec<Vec<bool>>,
+    /// Prompt token ids padded to the model's `max_token_len`, [batch, max_token_len].
+    pub tokens: Tensor<2, Int>,
+    /// [batch · max_token_len] row-major, `false` on padding.
+    pub token_mask: Vec<bool>,
+}
+
+/// The embedded prefix (images, then prompt) and which of its tokens are real.
+pub struct Pi05Prefix {
+    /// [batch, prefix_len, VLM width]
+    pub tokens: Tensor<3>,
+    /// [batch · prefix_len] row-major.
+    pub valid: Vec<bool>,
+}
+
+impl Pi05Prefix {
+    fn dims(&self) -> (usize, usize) {
+        let [batch, len, _] = self.tokens.dims();
+        (batch, len)
+    }
+}
+
+impl Pi05 {
+    /// openpi's `embed_prefix`: every camera's image tokens (even a missing camera's, masked),
+    /// then the prompt embedding; all of it one bidirectional block.
+    pub fn embed_prefix(&self, obs: &Pi05Observation) -> Pi05Prefix {
+        let [batch, text_len] = obs.tokens.dims();
+        let mut parts = Vec::with_capacity(obs.images.len() + 1);
+        let mut flags: Vec<Vec<bool>> = vec![Vec::new(); batch];
+        for (image, present) in obs.images.iter().zip(&obs.image_masks) {
+            let tokens = self.vision_proj.forward(self.vision.forward(image.clone()));
+            let n = tokens.dims()[1];
+            for (row, &p) in flags.iter_mut().zip(present) {
+                row.extend(std::iter::repeat_n(p, n));
+            }
+            parts.push(tokens);
+        }
+        parts.push(self.llm.embed(obs.tokens.clone()));
+        for (row, mask) in flags.iter_mut().zip(obs.token_mask.chunks(text_len)) {
+            row.extend_from_slice(mask);
+        }
+        Pi05Prefix {
+            tokens: Tensor::cat(parts, 1),
+            valid: flags.concat(),
+        }
+    }
+
+    /// The velocity in openpi's convention (t = 1 noise, v ≈ noise − actions) from one joint
+    /// prefix + suffix forward, as `compute_loss` runs it.
+    ///
+    /// x_t: [batch, horizon, action_dim]; t: one time per sample → [batch, horizon, action_dim]
+    pub fn velocity(&self, prefix: &Pi05Prefix, x_t: Tensor<3>, t: &[f32]) -> Tensor<3> {
+        let device = x_t.device();
+        let (batch, p) = prefix.dims();
+        let h = x_t.dims()[1];
+        let seq = p + h;
+        // make_attn_mask with ar_mask = [0]·p + [1, 0, …]: prefix tokens see the valid prefix,
+        // action tokens see the valid prefix and every action token.
+        let mut valid = Vec::with_capacity(batch * seq);
+        let mut visible = Vec::with_capacity(batch * seq * seq);
+        for row in prefix.valid.chunks(p) {
+            let row: Vec<bool> = row
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(true, h))
+                .collect();
+            for q in 0..seq {
+                visible.extend((0..seq).map(|k| row[q] && row[k] && (k < p || q >= p)));
+            }
+            valid.extend(row);
+        }
+        let positions = cumulative_positions(&valid, seq, &device);
+        let out = joint_forward(
+            vec![
+                ExpertTokens {
+                    decoder: &self.llm,
+                    x: prefix.tokens.clone(),
+                    positions: positions.clone().narrow(1, 0, p),
+                    cond: None,
+                },
+                self.suffix(x_t, positions.narrow(1, p, h), t),
+            ],
+            Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), &device),
+            None,
+        );
+        linear(&self.action_io.action_out_proj, out.hidden[1].clone())
+    }
+
+    /// The prefix's keys/values, computed once per observation (`sample_actions`' first pass).
+    pub fn prefix_cache(&self, prefix: &Pi05Prefix) -> KvCache {
+        let device = prefix.tokens.device();
+        let (batch, p) = prefix.dims();
+        let visible: Vec<bool> = prefix
+            .valid
+            .chunks(p)
+            .flat_map(|row| (0..p).flat_map(move |q| (0..p).map(move |k| row[q] && row[k])))
+            .collect();
+        joint_forward(
+            vec![ExpertTokens {
+                decoder: &self.llm,
+                x: prefix.tokens.clone(),
+                positions: cumulative_positions(&prefix.valid, p, &device),
+                cond: None,
+            }],
+            Tensor::from_data(TensorData::new(visible, [batch, p, p]), &device),
+            None,
+        )
+        .cache
+    }
+
+    /// The velocity of action tokens over a cached prefix (one step of `sample_actions`).
+    pub fn cached_velocity(
+        &self,
+        prefix: &Pi05Prefix,
+        cache: &KvCache,
+        x_t: Tensor<3>,
+        t: &[f32],
+    ) -> Tensor<3> {
+        let device = x_t.device();
+        let (batch, p) = prefix.dims();
+        let h = x_t.dims()[1];
+        let mut visible = Vec::with_capacity(batch * h * (p + h));
+        let mut positions = Vec::with_capacity(batch * h);
+        for row in prefix.valid.chunks(p) {
+            for _ in 0..h {
+                visible.extend(row.iter().copied().chain(std::iter::repeat_n(true, h)));
+            }
+            let after = row.iter().filter(|&&v| v).count() as i64;
+            positions.extend((0..h as i64).map(|i| after + i));
+        }
+        let positions = Tensor::from_data(TensorData::new(positions, [batch, h]), &device);
+        let visible: Tensor<3, Bool> =
+            Tensor::from_data(TensorData::new(visible, [batch, h, p + h]), &device);
+        let out = joint_forward(vec![self.suffix(x_t, positions, t)], visible, Some(cache));
+        linear(&self.action_io.action_out_proj, out.hidden[0].clone())
+    }
+
+    /// openpi's `sample_actions`: Euler from t = 1 (noise) down to t = 0 with dt = −1/steps,
+    /// the time kept in f32 as JAX carries it.
+    pub fn sample_actions(&self, prefix: &Pi05Prefix, noise: Tensor<3>, steps: usize) -> Tensor<3> {
+        let batch = noise.dims()[0];
+        let cache = self.prefix_cache(prefix);
+        let dt = -1.0 / steps as f32;
+        let (mut x, mut time) = (noise, 1.0f32);
+        while time >= -dt / 2.0 {
+            let v = self.cached_velocity(prefix, &cache, x.clone(), &vec![time; batch]);
+            x = x + v * f64::from(dt);
+            time += dt;
+        }
+        x
+    }
+
+    /// openpi's `compute_loss` for given noise and times: the squared velocity error averaged
+    /// over the action dimension (padded dimensions included) → [batch, horizon].
+    pub fn flow_loss(
+        &self,
+        prefix: &Pi05Prefix,
+        actions: Tensor<3>,
+        noise: Tensor<3>,
+        t: &[f32],
+    ) -> Tensor<2> {
+        let device = actions.device();
+        let time: Tensor<3> =
+            Tensor::<1>::from_data(TensorData::new(t.to_vec(), [t.len()]), &device).reshape([
+                t.len(),
+                1,
+                1,
+            ]);
+        let x_t = noise.clone() * time.clone() + actions.clone() * (time.neg() + 1.0);
+        let v = self.velocity(prefix, x_t, t);
+        (v - (noise - actions))
+            .powi_scalar(2)
+            .mean_dim(2)
+            .squeeze_dim(2)
+    }
+
+    /// The action expert's share: noisy actions projected in, conditioned on t through adaRMS.
+    fn suffix(&self, x_t: Tensor<3>, positions: Tensor<2, Int>, t: &[f32]) -> ExpertTokens<'_> {
+        let device = x_t.device();
+        ExpertTokens {
+            decoder: &self.expert,
+            x: linear(&self.action_io.action_in_proj, x_t),
+            positions,
+            cond: Some(self.action_io.time_conditioning(t, &device)),
+        }
+    }
+}
+
+/// openpi's positions `cumsum(input_mask) − 1`: padding does not advance the position.
+///
+/// valid: [batch · seq] row-major → [batch, seq]
+fn cumulative_positions(valid: &[bool], seq: usize, device: &Device) -> Tensor<2, Int> {
+    let mut positions = Vec::with_capacity(valid.len());
+    for row in valid.chunks(seq) {
+        let mut next = -1i64;
+        positions.extend(row.iter().map(|&v| {
+            next += i64::from(v);
+            next
+        }));
+    }
+    Tensor::from_data(TensorData::new(positions, [valid.len() / seq, seq]), device)
 }
 
 /// openpi's `posemb_sincos`: periods geometric from `min_period` to `max_period`, `[sin, cos]`.
