@@ -13,6 +13,10 @@ use stpi_model::import::{Checkpoint, Layout};
 use stpi_model::pi05::{Pi05, Pi05Observation, Pi05Prefix, sincos_time_embedding};
 
 const TOLERANCE: f32 = 1e-4;
+/// openpi computes the time embedding in f32; rounded the same way ours is 1.3e-5 off (XLA's f32
+/// sin/cos of angles up to 1571 rad), exact f64 angles are 8.2e-5 off, and that shifts the
+/// velocity at t = 1 by 1.5e-4 in a 4-layer model. Tighter than [`TOLERANCE`] so that it fails.
+const EMBEDDING_TOLERANCE: f32 = 3e-5;
 /// `sample_actions(num_steps = …)` in the generator.
 const SAMPLE_STEPS: usize = 3;
 
@@ -169,7 +173,7 @@ fn time_embedding_matches_openpis_posemb_sincos() {
     );
     let err = max_abs_diff(ours, openpi);
     println!("posemb_sincos: max |ours − openpi| = {err:.3e}");
-    assert!(err < TOLERANCE, "{err:e}");
+    assert!(err < EMBEDDING_TOLERANCE, "{err:e}");
 }
 
 #[test]

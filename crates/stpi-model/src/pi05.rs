@@ -319,8 +319,9 @@ fn cumulative_positions(valid: &[bool], seq: usize, device: &Device) -> Tensor<2
 /// Rounded as openpi's JAX computes it, every step in f32 (`linspace`, the power, `1/period·2·π`,
 /// `t·frequency`); only sin/cos of the f32 angle are taken in f64. Angles reach 2π/4e-3 ≈ 1571 rad,
 /// so an exact (f64) angle differs from openpi's f32 one by up to ~1e-4 rad, and the expert was
-/// trained on openpi's: measured against openpi's own `posemb_sincos`, the f64 embedding was off
-/// by 8e-5 and put a sampled velocity 1.5e-4 away (tests/openpi_parity.rs).
+/// trained on openpi's: against openpi's own `posemb_sincos` the f64 embedding was 8.2e-5 off
+/// (this one 1.3e-5, XLA's f32 sin/cos), which moved the velocity at t = 1 by up to 1.5e-4 in
+/// a 4-layer model (tests/openpi_parity.rs).
 ///
 /// t: one time per sample → [batch, width]
 pub fn sincos_time_embedding(
