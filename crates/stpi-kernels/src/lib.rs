@@ -23,7 +23,7 @@ mod pool;
 pub mod reference;
 
 pub use ops::{
-    attention, embedding, gelu_erf, gelu_glu, gelu_tanh, layer_norm, linear, masked_softmax,
-    matmul, rms_normalize, rope, set_enabled, square_sum,
+    attention, conv2d, embedding, gelu_erf, gelu_glu, gelu_tanh, layer_norm, linear,
+    masked_softmax, matmul, rms_normalize, rope, set_enabled, square_sum,
 };
 pub use pool::on_compute_pool;

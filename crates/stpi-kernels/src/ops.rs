@@ -6,7 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::backend::{Dispatch, DispatchDevice};
 use burn::nn::Linear;
-use burn::tensor::{Bool, DType, Device, Int, Tensor, TensorData};
+use burn::nn::conv::Conv2d;
+use burn::tensor::{Bool, DType, Device, FloatDType, Int, Tensor, TensorData};
 
 use crate::extension::FusedOps;
 use crate::reference;
@@ -46,11 +47,15 @@ pub fn matmul<const D: usize>(lhs: Tensor<D>, rhs: Tensor<D>) -> Tensor<D> {
 }
 
 /// A `Linear` layer applied to x [..., d_in]: the leading axes fold into the rows of one matmul
-/// with the (possibly LoRA-adapted) weight, then the bias is added.
+/// with the (possibly LoRA-adapted) weight, then the bias is added. The weight and bias are cast
+/// to x's dtype first, so that bf16 activations meet an f32 master weight (whose gradient the
+/// cast carries back in f32) or an f32 activation a bf16-stored frozen one.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    let weight = layer.weight.val();
-    if !applies(&[&x]) || weight.dtype() != DType::F32 {
-        return layer.forward(x);
+    let dtype = x.dtype();
+    let weight = layer.weight.val().cast(dtype);
+    let bias = layer.bias.as_ref().map(|b| b.val().cast(dtype));
+    if !applies(&[&x]) {
+        return burn::tensor::module::linear(x, weight, bias);
     }
     let dims = x.dims();
     let [d_in, d_out] = weight.dims();
@@ -62,12 +67,22 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
     );
     let rows = dims[..D - 1].iter().product::<usize>();
     let mut y = matmul(x.reshape([rows, d_in]), weight);
-    if let Some(bias) = &layer.bias {
-        y = y + bias.val().unsqueeze::<2>();
+    if let Some(bias) = bias {
+        y = y + bias.unsqueeze::<2>();
     }
     let mut out_dims = dims;
     out_dims[D - 1] = d_out;
     y.reshape(out_dims)
+}
+
+/// A `Conv2d` layer (the encoders' patch embeddings) applied to x [batch, channels, h, w], run
+/// in the weight's dtype and returned in x's: Burn's convolution takes no dtype apart from its
+/// weight's, and a patch projection has only its pixels to round.
+pub fn conv2d(layer: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let dtype = x.dtype();
+    layer
+        .forward(x.cast(layer.weight.val().dtype()))
+        .cast(dtype)
 }
 
 /// tanh-GELU (HF `gelu_pytorch_tanh`).
@@ -116,7 +131,14 @@ pub fn rms_normalize<const D: usize>(x: Tensor<D>, eps: f64) -> Tensor<D> {
 ///
 /// scores: [batch, heads, groups · q_len, k_len], rows ordered (head, group, query);
 /// visible: [batch, q_len, k_len].
+///
+/// Computed in f32 whatever the scores' dtype (and cast back): exponentials and their sum over
+/// hundreds of keys lose too much in bf16.
 pub fn masked_softmax(scores: Tensor<4>, visible: Tensor<3, Bool>, scale: f64) -> Tensor<4> {
+    let dtype = scores.dtype();
+    if dtype != DType::F32 {
+        return masked_softmax(scores.cast(FloatDType::F32), visible, scale).cast(dtype);
+    }
     if applies(&[&scores]) {
         let out = <Dispatch as FusedOps>::fused_masked_softmax(
             scores.into_dispatch(),
@@ -146,8 +168,13 @@ pub fn embedding(table: Tensor<2>, ids: Tensor<2, Int>) -> Tensor<3> {
 /// Rotary embedding in the split-half (`rotate_half`) layout: x [batch, heads, seq, head_dim]
 /// → `x·cos + rotate_half(x)·sin` for tables [batch, 1, seq, head_dim] whose two halves are
 /// equal (each frequency appears twice, as HF Gemma builds them). The tables are constants: no
-/// gradient flows into them.
+/// gradient flows into them. Rotated in f32 whatever x's dtype (and cast back), as openpi does:
+/// the tables' high frequencies need f32's mantissa.
 pub fn rope(x: Tensor<4>, cos: Tensor<4>, sin: Tensor<4>) -> Tensor<4> {
+    let dtype = x.dtype();
+    if dtype != DType::F32 {
+        return rope(x.cast(FloatDType::F32), cos, sin).cast(dtype);
+    }
     if applies(&[&x, &cos, &sin]) {
         let out = <Dispatch as FusedOps>::fused_rope(
             x.into_dispatch(),
@@ -163,9 +190,10 @@ pub fn rope(x: Tensor<4>, cos: Tensor<4>, sin: Tensor<4>) -> Tensor<4> {
 /// Multi-head softmax attention with no mask: q, k, v [batch, heads, seq, head_dim] →
 /// `softmax(scale · q·kᵀ) · v`, [batch, heads, seq, head_dim]. Where the kernels apply it is
 /// their two products around their softmax under an all-visible mask, since Burn's attention
-/// op runs composed under autodiff; elsewhere it is Burn's attention op.
+/// op runs composed under autodiff; elsewhere it is Burn's attention op, except in a dtype below
+/// f32, where the products run in that dtype around [`masked_softmax`]'s f32 softmax.
 pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, scale: f64) -> Tensor<4> {
-    if !applies(&[&q]) {
+    if !applies(&[&q]) && q.dtype() == DType::F32 {
         return reference::attention(q, k, v, scale);
     }
     let [batch, _, q_len, _] = q.dims();

@@ -11,7 +11,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use stpi_kernels::{gelu_erf, linear};
+use stpi_kernels::{conv2d, gelu_erf, linear};
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
@@ -212,10 +212,11 @@ impl Dinov2Embeddings {
     ///
     /// pixel_values: [batch, channels, height, width] → [batch, 1 + registers + patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
-        let patches = self.patch_embeddings.projection.forward(pixel_values); // [b, w, gh, gw]
+        let patches = conv2d(&self.patch_embeddings.projection, pixel_values); // [b, w, gh, gw]
         let [batch, width, grid_h, grid_w] = patches.dims();
         let patches = patches.flatten::<3>(2, 3).swap_dims(1, 2); // [b, gh·gw, w]
-        let positions = self.position_embeddings.val();
+        let dtype = patches.dtype();
+        let positions = self.position_embeddings.val().cast(dtype);
         let cls_position = positions.clone().narrow(1, 0, 1);
         let table = positions.narrow(1, 1, self.grid * self.grid); // [1, grid², w]
         // At the native grid HF uses the table as stored (its resampling would be the identity
@@ -226,8 +227,8 @@ impl Dinov2Embeddings {
             let table = table.reshape([1, self.grid, self.grid, width]);
             bicubic_antialiased(table, [grid_h, grid_w]).reshape([1, grid_h * grid_w, width])
         };
-        let cls = (self.cls_token.val() + cls_position).expand([batch, 1, width]);
-        let registers = self.register_tokens.val();
+        let cls = (self.cls_token.val().cast(dtype) + cls_position).expand([batch, 1, width]);
+        let registers = self.register_tokens.val().cast(dtype);
         let [_, count, _] = registers.dims();
         let registers = registers.expand([batch, count, width]);
         Tensor::cat(vec![cls, registers, patches + patch_positions], 1)
@@ -279,7 +280,8 @@ pub struct LayerScale {
 impl LayerScale {
     /// x: [batch, seq, width] → [batch, seq, width]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        x * self.lambda1.val().unsqueeze::<3>()
+        let scale = self.lambda1.val().cast(x.dtype());
+        x * scale.unsqueeze::<3>()
     }
 }
 

@@ -327,7 +327,7 @@ impl Gemma {
             .embed_tokens
             .as_ref()
             .expect("logits() on a decoder built without a vocabulary");
-        let table = embedding.weight.val(); // [vocab, width]
+        let table = embedding.weight.val().cast(hidden.dtype()); // [vocab, width]
         let [batch, seq, width] = hidden.dims();
         let vocab = table.dims()[0];
         matmul(hidden.reshape([batch * seq, width]), table.transpose()).reshape([batch, seq, vocab])

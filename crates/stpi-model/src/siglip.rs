@@ -10,7 +10,7 @@ use burn::nn::{Embedding, EmbeddingConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use stpi_kernels::{gelu_tanh, linear};
+use stpi_kernels::{conv2d, gelu_tanh, linear};
 
 use crate::attention::self_attention;
 use crate::error::ModelError;
@@ -174,7 +174,7 @@ pub struct SiglipEmbeddings {
 impl SiglipEmbeddings {
     /// pixel_values: [batch, channels, height, width] → [batch, patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
-        let patches = self.patch_embedding.forward(pixel_values); // [b, w, gh, gw]
+        let patches = conv2d(&self.patch_embedding, pixel_values); // [b, w, gh, gw]
         let patches = patches.flatten::<3>(2, 3).swap_dims(1, 2); // [b, gh·gw, w]
         let [_, tokens, _] = patches.dims();
         let positions = self.position_embedding.weight.dims()[0];
@@ -184,7 +184,8 @@ impl SiglipEmbeddings {
             tokens, positions,
             "SigLIP input gives {tokens} patches; the position table has {positions}"
         );
-        patches + self.position_embedding.weight.val().unsqueeze::<3>()
+        let table = self.position_embedding.weight.val().cast(patches.dtype());
+        patches + table.unsqueeze::<3>()
     }
 }
 

@@ -4,7 +4,7 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, FloatDType, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use stpi_config::{Preset, Shape};
 use stpi_kernels::linear;
@@ -250,6 +250,7 @@ impl StPiConfig {
                 time_mlp_out: LinearConfig::new(expert, expert).init(device),
             },
             config: self.clone(),
+            compute: FloatDType::F32,
         }
     }
 }
@@ -281,6 +282,12 @@ pub struct StPi {
     pub action_io: ActionIo,
     #[module(skip)]
     pub config: StPiConfig,
+    /// The dtype of activations and matmul inputs: the model's inputs (pixels, embeddings,
+    /// prompt blocks, time conditioning, noisy actions) are cast to it where they enter, and its
+    /// outputs (logits, head values, velocities) back to f32 before any loss or sampler reads
+    /// them. Weights stay in whatever dtype they are stored in; each op casts them to this one.
+    #[module(skip)]
+    pub compute: FloatDType,
 }
 
 /// One batch of observations, already preprocessed (SPEC §3.2).
@@ -337,7 +344,10 @@ impl StPi {
         let frames = images / views;
         let tokens = config.grid().pow(2);
         let d = config.llm.width;
-        let flat = |t: Tensor<5>| t.reshape([batch * images, channels, height, width]);
+        let flat = |t: Tensor<5>| {
+            t.reshape([batch * images, channels, height, width])
+                .cast(self.compute)
+        };
 
         let f_v = linear(
             &self.vision_proj,
@@ -356,6 +366,7 @@ impl StPi {
         let phi = self
             .time_encoder
             .forward(obs.timestamps.clone()) // [b, frames, D_t]
+            .cast(self.compute)
             .unsqueeze_dim::<4>(2)
             .expand([batch, frames, views, time_width])
             .reshape([batch * images, 1, time_width]);
@@ -388,10 +399,11 @@ impl StPi {
         let x = Tensor::cat(
             vec![
                 self.encode_observation(obs),
-                self.llm.embed(text.instruction_ids),
-                self.prompts.blocks(batch),
+                self.llm.embed(text.instruction_ids).cast(self.compute),
+                self.prompts.blocks(batch).cast(self.compute),
                 self.llm
-                    .embed(text.caption_ids.reshape([batch, prompts * caption])),
+                    .embed(text.caption_ids.reshape([batch, prompts * caption]))
+                    .cast(self.compute),
             ],
             1,
         );
@@ -442,16 +454,22 @@ impl StPi {
         let caption_logits = self
             .llm
             .logits(caption_hidden)
+            .cast(FloatDType::F32)
             .reshape([batch, k, c, vocab]);
-        let spatial = self.heads.spatial.forward(pick(
-            (0..k).map(|p| layout.spatial_index(p) as i64).collect(),
-        ));
+        let spatial = self
+            .heads
+            .spatial
+            .forward(pick(
+                (0..k).map(|p| layout.spatial_index(p) as i64).collect(),
+            ))
+            .cast(FloatDType::F32);
         let temporal = self
             .heads
             .temporal
             .forward(pick(
                 (0..k).map(|p| layout.temporal_index(p) as i64).collect(),
             ))
+            .cast(FloatDType::F32)
             .reshape([batch, k]);
         PlanReadout {
             caption_logits,
@@ -482,8 +500,11 @@ impl StPi {
         let positions =
             Tensor::<2, Int>::from_data(TensorData::new(start, [batch, horizon]), &device);
         let openpi_time: Vec<f32> = tau.iter().map(|t| 1.0 - t).collect();
-        let cond = self.action_io.time_conditioning(&openpi_time, &device);
-        let suffix = linear(&self.action_io.action_in_proj, noisy);
+        let cond = self
+            .action_io
+            .time_conditioning(&openpi_time, &device)
+            .cast(self.compute);
+        let suffix = linear(&self.action_io.action_in_proj, noisy.cast(self.compute));
 
         let velocities: Vec<Tensor<3>> = self
             .config
@@ -503,7 +524,9 @@ impl StPi {
                     visible,
                     Some(&plan.cache),
                 );
-                linear(&self.action_io.action_out_proj, out.hidden.remove(0)).neg()
+                linear(&self.action_io.action_out_proj, out.hidden.remove(0))
+                    .cast(FloatDType::F32)
+                    .neg()
             })
             .collect();
         match <[Tensor<3>; 2]>::try_from(velocities) {

@@ -100,7 +100,9 @@ impl TimeEncoder {
     ///
     /// t: [batch, frames] → [batch, frames, F]
     pub(crate) fn fourier_features(&self, t: Tensor<2>) -> Tensor<3> {
-        let frequencies = self.frequencies.val().unsqueeze::<3>(); // [1, 1, F/2]
+        // In t's dtype (f32 from the batch) even when the encoder is stored in bf16: angles of
+        // several radians need f32's mantissa.
+        let frequencies = self.frequencies.val().cast(t.dtype()).unsqueeze::<3>(); // [1, 1, F/2]
         let angles = t.unsqueeze_dim::<3>(2).mul(frequencies).mul_scalar(TAU); // [b, f, F/2]
         Tensor::cat(vec![angles.clone().cos(), angles.sin()], 2)
     }
