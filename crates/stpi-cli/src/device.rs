@@ -4,6 +4,7 @@
 use std::str::FromStr;
 
 use burn::tensor::Device;
+use stpi_train::precision::Precision;
 
 /// A device as the user names it: `flex` (CPU, default), `cuda:N`, `wgpu`.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -32,6 +33,18 @@ impl FromStr for DeviceChoice {
 }
 
 impl DeviceChoice {
+    /// The precision a run on this device takes where `[precision]` leaves a field unset:
+    /// f32 on the CPU, where Flex's bf16 matmul widens to f32 and back (measured slower, in
+    /// docs/performance.md) and stpi's fused kernels are f32 only; f32 on wgpu, whose WGSL
+    /// shaders have no bf16 arithmetic; bf16 on CUDA, whose tensor cores run bf16 matmuls at
+    /// several times the f32 rate and where weights and activations are what fills the card.
+    pub fn default_precision(&self) -> Precision {
+        match self {
+            Self::Flex | Self::Wgpu => Precision::F32,
+            Self::Cuda(_) => Precision::BF16,
+        }
+    }
+
     /// The Burn device, or an error naming the cargo feature this build lacks.
     pub fn device(&self) -> Result<Device, String> {
         match self {
@@ -77,6 +90,11 @@ impl FromStr for DeviceList {
 }
 
 impl DeviceList {
+    /// The first device's [`DeviceChoice::default_precision`] (replicas share one backend).
+    pub fn default_precision(&self) -> Precision {
+        self.0[0].default_precision()
+    }
+
     pub fn devices(&self) -> Result<Vec<Device>, String> {
         self.0.iter().map(DeviceChoice::device).collect()
     }

@@ -13,7 +13,8 @@
 //!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
 //!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
 //!   opened as a model), [`memory`] (what a micro-batch needs at least), [`memory_plan`]
-//!   (what a training step holds at its peak, per device), [`signals`] (Ctrl-C
+//!   (what a training step holds at its peak, per device), [`precision`] (bf16 storage and
+//!   compute, `[precision]`), [`signals`] (Ctrl-C
 //!   and SIGTERM: save, then stop);
 //! - the step: [`step`] (one optimizer step, the trainer's and the benchmark's), [`skip`] (what
 //!   follows a non-finite step), [`retention`] (when a run saves, which checkpoints it keeps);
@@ -32,6 +33,7 @@ pub mod metrics;
 pub mod objective;
 pub mod optimizer;
 pub mod policy;
+pub mod precision;
 pub mod replicas;
 pub mod retention;
 pub mod run_folder;

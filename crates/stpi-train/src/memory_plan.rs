@@ -21,45 +21,7 @@ use stpi_model::groups::{Group, parameter_table};
 use stpi_model::lora::LoraConfig;
 use stpi_model::stpi::StPiConfig;
 
-/// How a tensor is stored.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Dtype {
-    F32,
-    Bf16,
-}
-
-impl Dtype {
-    pub fn bytes(self) -> f64 {
-        match self {
-            Dtype::F32 => 4.0,
-            Dtype::Bf16 => 2.0,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Dtype::F32 => "f32",
-            Dtype::Bf16 => "bf16",
-        }
-    }
-}
-
-/// The storage of what a step holds. Trainable weights, their gradients and AdamW's moments
-/// are f32 whatever this says (master weights); `frozen` is how frozen groups are stored and
-/// `compute` the dtype of activations.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Precision {
-    pub frozen: Dtype,
-    pub compute: Dtype,
-}
-
-impl Precision {
-    /// Everything f32: how every run trains today.
-    pub const F32: Precision = Precision {
-        frozen: Dtype::F32,
-        compute: Dtype::F32,
-    };
-}
+pub use crate::precision::{Dtype, Precision};
 
 /// The step being planned: what trains, which loss terms run, and how the batch is split.
 #[derive(Clone, Debug)]
@@ -356,6 +318,14 @@ impl Decoder<'_> {
         kept.transient((2.0 * heads * self.tokens * self.keys).max(3.0 * self.tokens * mlp));
         true
     }
+}
+
+/// Bytes of a policy's weights (`stpi-infer`, `stpi-eval`): every parameter, LoRA merged,
+/// stored in `dtype` (the run's `[precision] frozen`: nothing trains at inference).
+pub fn policy_weights(config: &StPiConfig, dtype: Dtype) -> f64 {
+    let (table, _) = parameter_table(&config.init(&Device::default()));
+    let params: usize = table.iter().map(|(_, count)| count).sum();
+    params as f64 * dtype.bytes()
 }
 
 /// The largest micro-batch with which every step of `steps` (a stage's phases) fits in

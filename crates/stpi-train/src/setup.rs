@@ -13,6 +13,7 @@ use stpi_data::loader::{Cursor, Loader, Mixture};
 use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::TextTokenizer;
+use stpi_model::groups::{ALL_GROUPS, Group};
 use stpi_model::import::{Checkpoint, Layout, import_into};
 use stpi_model::lora::{LoraConfig, apply_lora};
 use stpi_model::stpi::{StPi, StPiConfig};
@@ -22,6 +23,7 @@ use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, TrainConfig, model_config};
 use crate::error::TrainError;
 use crate::optimizer::AdamW;
+use crate::precision::{self, Precision};
 use crate::run_folder;
 use crate::stage::StageNumber;
 use crate::train::{ResumeFrom, TrainOptions};
@@ -45,6 +47,8 @@ pub struct Setup {
     pub skipped: u64,
     /// The checkpoint resumed from, if any.
     pub resumed: Option<PathBuf>,
+    /// `[precision]` over the backend's default.
+    pub precision: Precision,
 }
 
 impl Setup {
@@ -121,6 +125,8 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
     )?;
     let resumed_dir = resumed.as_ref().map(|(dir, _)| dir.as_path());
     let model = build_model(options, &loaded, &model_config, resumed_dir, device)?;
+    let precision = config.precision.resolve(options.default_precision);
+    let model = precision::apply(model, &frozen_throughout(&phases), precision);
 
     let norm_stats = match &resumed {
         Some((dir, _)) => parse_norm_stats(
@@ -157,9 +163,19 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         cursor,
         skipped,
         resumed: resumed.map(|(dir, _)| dir),
+        precision,
         loaded,
     };
     Ok((setup, model))
+}
+
+/// The groups no phase of the stage trains: the ones stored in `[precision] frozen`. A group
+/// that trains in a later phase (2b after 2a) keeps its f32 master weights throughout.
+fn frozen_throughout(phases: &[Phase]) -> Vec<Group> {
+    ALL_GROUPS
+        .into_iter()
+        .filter(|g| !phases.iter().any(|p| p.trainable.contains(g)))
+        .collect()
 }
 
 /// Claims the run folder for a new run, or finds and checks the checkpoint a resume continues

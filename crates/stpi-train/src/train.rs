@@ -17,6 +17,7 @@ use crate::checkpoint::{self, CheckpointError, Contents, TrainerState};
 use crate::config::{Phase, TrainConfig};
 use crate::error::{LastGood, TrainError};
 use crate::metrics::Logger;
+use crate::precision::Precision;
 use crate::replicas::Replicas;
 use crate::retention::Retention;
 use crate::schedule::Schedule;
@@ -48,6 +49,8 @@ pub struct TrainOptions {
     pub stop_after: Option<u64>,
     /// Delete the run folder's checkpoints and metrics and start over.
     pub restart: bool,
+    /// The precision of the devices' backend, for the fields `[precision]` leaves unset.
+    pub default_precision: Precision,
 }
 
 #[derive(Debug)]

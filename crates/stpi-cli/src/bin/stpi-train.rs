@@ -13,7 +13,7 @@ use stpi_train::config::LoadedConfig;
 use stpi_train::config::Phase;
 use stpi_train::memory;
 use stpi_train::memory_plan::{
-    PlanStep, Precision, gib, largest_micro_batch, plan, plan_table, split,
+    Dtype, PlanStep, gib, largest_micro_batch, plan, plan_table, policy_weights, split,
 };
 use stpi_train::setup::open_mixture;
 use stpi_train::signals;
@@ -115,6 +115,7 @@ fn main() -> ExitCode {
         skip_nonfinite: cli.skip_nonfinite,
         stop_after: cli.stop_after,
         restart: cli.restart,
+        default_precision: cli.device.default_precision(),
     };
     match stpi_kernels::on_compute_pool(|| train(&options, &stop)) {
         Ok(Outcome::Finished(dir)) => {
@@ -189,6 +190,7 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
 fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
+    let precision = c.precision.resolve(cli.device.default_precision());
     let steps: Vec<PlanStep> = phases
         .iter()
         .map(|phase| PlanStep {
@@ -198,13 +200,17 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             micro_batch: c.data.batch_size,
             accumulation: c.optim.accumulation,
             replicas,
-            precision: Precision::F32,
+            precision,
         })
         .collect();
     println!(
-        "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), f32 \
-         (with several, the first holds the optimizer and gathers every replica's gradients)",
-        c.data.batch_size, c.optim.accumulation
+        "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), frozen \
+         groups {}, compute {} (with several, the first holds the optimizer and gathers every \
+         replica's gradients)",
+        c.data.batch_size,
+        c.optim.accumulation,
+        precision.frozen.name(),
+        precision.compute.name()
     );
     let mut largest = (0.0, String::new());
     for (phase, step) in phases.iter().zip(&steps) {
@@ -215,6 +221,12 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             largest = (planned.total(), phase.recipe.to_string());
         }
     }
+    println!(
+        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {} ({} in f32)",
+        gib(policy_weights(model, precision.frozen)),
+        precision.frozen.name(),
+        gib(policy_weights(model, Dtype::F32)),
+    );
     let Some(capacity) = cli.device_memory else {
         return;
     };

@@ -13,6 +13,7 @@ use stpi_model::lora::LoraConfig;
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::StPiConfig;
 
+use crate::precision::PrecisionConfig;
 use crate::stage::StageNumber;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -44,6 +45,10 @@ pub struct TrainConfig {
     pub init: InitConfig,
     #[serde(default)]
     pub skip_nonfinite: SkipConfig,
+    /// `[precision]`: bf16 storage of frozen groups and bf16 compute; unset fields take the
+    /// backend's default. Written into the resolved config only when set.
+    #[serde(default, skip_serializing_if = "PrecisionConfig::is_unset")]
+    pub precision: PrecisionConfig,
 }
 
 /// The model: a named preset, with the paper's ablation switches on top.
