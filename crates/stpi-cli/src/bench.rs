@@ -23,9 +23,10 @@ use stpi_model::synthetic::synthetic_inputs;
 use stpi_model::time_encoder::TimeEncoderConfig;
 use stpi_train::batch::{ModelBatch, Targets};
 use stpi_train::config::OptimConfig;
-use stpi_train::memory_plan::{PlanStep, Precision, plan};
+use stpi_train::memory_plan::{PlanStep, plan};
 use stpi_train::optimizer::AdamW;
 use stpi_train::policy::decode_greedy;
+use stpi_train::precision::{self, Precision};
 use stpi_train::replicas::Replicas;
 use stpi_train::step::{Part, Step, Watch, train_step};
 
@@ -283,23 +284,31 @@ pub struct StepTiming {
     pub planned_peak_mb: f64,
     /// `planned_peak_mb / heap_peak_mb`: within 0.8–1.2 the plan holds.
     pub planned_over_measured: f64,
+    /// The weighted total loss of the last step (every step trains on the same batch), to
+    /// compare precisions after the same number of steps.
+    pub final_loss: f32,
 }
 
 /// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
-/// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay.
+/// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay,
+/// activations in `compute` (every group trains, so every weight is an f32 master).
 /// `warmup` untimed steps, then `iters` (≥ 1) timed ones.
 pub fn training_step(
     config: &StPiConfig,
     batch: usize,
     device: &Device,
-    warmup: usize,
-    iters: usize,
+    compute: precision::Dtype,
+    (warmup, iters): (usize, usize),
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
     let base_heap = allocator::reset_heap_peak();
     let mut replicas = Replicas::new(std::slice::from_ref(device));
     let device = replicas.device(0).clone();
-    let mut model = config.init(&device);
+    let precision = Precision {
+        frozen: precision::Dtype::F32,
+        compute,
+    };
+    let mut model = precision::apply(config.init(&device), &[], precision);
     let params = model.num_params();
     let data = synthetic_batch(config, batch, &device);
     let mut optim = AdamW::new(&OptimConfig {
@@ -315,6 +324,7 @@ pub fn training_step(
     let lr = |_: &str| 1e-4;
     let watch = Stopwatch::new(&device);
     let (mut total, mut forward, mut backward, mut update) = (vec![], vec![], vec![], vec![]);
+    let mut final_loss = f32::NAN;
     for step in 0..warmup + iters {
         let spec = Step {
             index: step as u64,
@@ -325,7 +335,8 @@ pub fn training_step(
             lr: &lr,
         };
         let start = watch.start();
-        (model, _) = train_step(
+        let report;
+        (model, report) = train_step(
             model,
             &spec,
             &mut replicas,
@@ -335,6 +346,7 @@ pub fn training_step(
         )
         .expect("synthetic batch shapes match the config");
         let [t_forward, t_backward, t_update] = watch.laps();
+        final_loss = report.metrics(1, "", 0.0, 1.0).loss;
         if step >= warmup {
             total.push(ms(start));
             forward.push(t_forward);
@@ -347,7 +359,7 @@ pub fn training_step(
     let vlm_tokens = config.layout().len();
     let mib = f64::from(1u32 << 20);
     let heap_peak_mb = allocator::heap_peak().saturating_sub(base_heap) as f64 / mib;
-    let planned_peak_mb = planned_peak(config, batch) / mib;
+    let planned_peak_mb = planned_peak(config, batch, precision) / mib;
     StepTiming {
         params,
         batch,
@@ -364,11 +376,12 @@ pub fn training_step(
         heap_peak_mb,
         planned_peak_mb,
         planned_over_measured: planned_peak_mb / heap_peak_mb,
+        final_loss,
     }
 }
 
 /// The plan of [`training_step`]'s step: every group trains, every loss term runs, one device.
-pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
+pub fn planned_peak(config: &StPiConfig, batch: usize, precision: Precision) -> f64 {
     let trainable: Vec<Group> = ALL_GROUPS
         .into_iter()
         .filter(|g| *g != Group::LlmLora)
@@ -380,7 +393,7 @@ pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
         micro_batch: batch,
         accumulation: 1,
         replicas: 1,
-        precision: Precision::F32,
+        precision,
     };
     plan(config, &step).total()
 }
@@ -530,7 +543,13 @@ mod tests {
 
     #[test]
     fn a_timed_step_is_its_three_parts() {
-        let t = training_step(&StPiConfig::tiny(), 1, &Device::flex(), 1, 1);
+        let t = training_step(
+            &StPiConfig::tiny(),
+            1,
+            &Device::flex(),
+            precision::Dtype::F32,
+            (1, 1),
+        );
         let parts = [t.forward_ms, t.backward_ms, t.optimizer_ms];
         assert!(parts.iter().all(|&ms| ms > 0.0), "{t:?}");
         // The parts are consecutive spans inside the step: together at most all of it.

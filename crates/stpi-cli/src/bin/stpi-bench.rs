@@ -10,7 +10,9 @@ use stpi_cli::bench::{
 };
 use stpi_cli::device::DeviceChoice;
 use stpi_kernels::on_compute_pool;
+use stpi_model::groups::ALL_GROUPS;
 use stpi_model::stpi::StPiConfig;
+use stpi_train::precision::{self, Dtype, Precision};
 use stpi_train::trained::Trained;
 
 /// Time ST-π's building blocks on a chosen device and print the figures as JSON.
@@ -70,6 +72,10 @@ enum Command {
         /// Timed steps; medians are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// Activations and matmul inputs in f32 or bf16 (with f32 master weights: every
+        /// group trains, so none is stored in bf16).
+        #[arg(long, default_value = "f32")]
+        precision: Dtype,
     },
     /// Latency of one re-plan (plan, greedy captions, T Euler steps) on synthetic inputs.
     Infer {
@@ -90,6 +96,9 @@ enum Command {
         /// Timed repetitions; medians are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// Every weight stored, and activations computed, in f32 or bf16.
+        #[arg(long, default_value = "f32")]
+        precision: Dtype,
     },
 }
 
@@ -119,7 +128,8 @@ fn run(cli: Cli, device: Device) {
             batch,
             warmup,
             iters,
-        } => bench_step(&preset, batch, warmup, iters, &device).map(|mut report| {
+            precision,
+        } => bench_step(&preset, batch, precision, (warmup, iters), &device).map(|mut report| {
             report["fused_kernels"] = (!cli.composed_ops).into();
             report
         }),
@@ -130,7 +140,14 @@ fn run(cli: Cli, device: Device) {
             batch,
             warmup,
             iters,
-        } => bench_infer(checkpoint, preset, (steps, batch), (warmup, iters), &device),
+            precision,
+        } => bench_infer(
+            checkpoint,
+            preset,
+            (steps, batch, precision),
+            (warmup, iters),
+            &device,
+        ),
     };
     match measured {
         Ok(mut report) => {
@@ -183,8 +200,8 @@ fn bench_gemma(
 fn bench_step(
     preset: &str,
     batch: usize,
-    warmup: usize,
-    iters: usize,
+    precision: Dtype,
+    (warmup, iters): (usize, usize),
     device: &Device,
 ) -> Result<serde_json::Value, Refusal> {
     let Some(config) = step_preset(preset) else {
@@ -193,9 +210,10 @@ fn bench_step(
     if iters == 0 || batch == 0 {
         return Err(usage("--iters and --batch must be at least 1"));
     }
-    let timing = training_step(&config, batch, device, warmup, iters);
+    let timing = training_step(&config, batch, device, precision, (warmup, iters));
     Ok(serde_json::json!({
         "preset": preset,
+        "precision": precision.name(),
         "timing": timing,
         "matmul_gflops": matmul_gflops(device, 10),
     }))
@@ -204,7 +222,7 @@ fn bench_step(
 fn bench_infer(
     checkpoint: Option<PathBuf>,
     preset: String,
-    (steps, batch): (usize, usize),
+    (steps, batch, precision): (usize, usize, Dtype),
     (warmup, iters): (usize, usize),
     device: &Device,
 ) -> Result<serde_json::Value, Refusal> {
@@ -226,8 +244,11 @@ fn bench_infer(
             other => return Err(usage(format!("--preset {other}: expected tiny or paper"))),
         },
     };
+    let model = precision::apply(model, &ALL_GROUPS, Precision::uniform(precision));
     let timing = infer_latency(&model, batch, steps, warmup, iters, device);
     Ok(serde_json::json!({
+        "precision": precision.name(),
+        "weight_mb": precision::weight_bytes(&model) as f64 / f64::from(1u32 << 20),
         "model": checkpoint.map_or(preset, |p| p.display().to_string()),
         "shape": model.config.shape,
         "timing": timing,
