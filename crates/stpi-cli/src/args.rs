@@ -6,6 +6,7 @@ use burn::tensor::Device;
 use stpi_model::dual_generator::Generators;
 use stpi_model::prompts::PromptMask;
 use stpi_train::policy::OpenOptions;
+use stpi_train::precision::Dtype;
 
 use crate::device::DeviceChoice;
 
@@ -25,6 +26,10 @@ pub struct PolicyArgs {
     /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
+    /// Store every weight and run activations in f32 or bf16 (default: the run's
+    /// `[precision]`, where unset the device's default: f32 on flex and wgpu, bf16 on CUDA).
+    #[arg(long)]
+    pub precision: Option<Dtype>,
 }
 
 impl PolicyArgs {
@@ -34,6 +39,8 @@ impl PolicyArgs {
             prompt_mask: self.prompt_mask,
             generators: self.generators,
             root: self.root.clone(),
+            precision: self.precision,
+            default_precision: self.device.default_precision(),
         };
         Ok((self.device.device()?, options))
     }

@@ -22,6 +22,7 @@ use stpi_data::sample::SampleConfig;
 use stpi_data::source::{EpisodeSource, SampleSource};
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::dual_generator::Generators;
+use stpi_model::groups::ALL_GROUPS;
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, Plan, StPi, TextInputs};
 
@@ -29,6 +30,7 @@ use crate::batch::BatchBuilder;
 use crate::checkpoint;
 use crate::config::Normalization;
 use crate::error::TrainError;
+use crate::precision::{self, Dtype, Precision};
 use crate::trained::Trained;
 
 /// How to open a checkpoint. `prompt_mask` and `generators` change how a trained model runs
@@ -42,6 +44,11 @@ pub struct OpenOptions {
     /// The folder training ran in: relative paths in the checkpoint's config (tokenizer,
     /// datasets) are resolved against it. `None`: the current folder.
     pub root: Option<PathBuf>,
+    /// Every weight stored, and activations computed, in this dtype instead of the run's
+    /// `[precision]`.
+    pub precision: Option<Dtype>,
+    /// The device's backend default, for the fields the run's `[precision]` leaves unset.
+    pub default_precision: Precision,
 }
 
 pub struct Policy {
@@ -61,6 +68,13 @@ impl Policy {
             });
         }
         let mut trained = Trained::load(path, device)?;
+        // Nothing trains at inference: every group is stored as the run stored its frozen ones,
+        // which halves a paper-scale policy's weights in bf16.
+        let precision = match options.precision {
+            Some(dtype) => Precision::uniform(dtype),
+            None => trained.config.precision.resolve(options.default_precision),
+        };
+        trained.model = precision::apply(trained.model, &ALL_GROUPS, precision);
         if let Some(root) = &options.root {
             let data = &mut trained.config.data;
             data.tokenizer = data.tokenizer.as_ref().map(|t| root.join(t));
