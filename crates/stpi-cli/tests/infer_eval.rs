@@ -627,3 +627,54 @@ fn ablation_configs_are_valid_and_set_their_switch() {
         assert!(model.contains(&want), "{relative}: no `{want}` in\n{model}");
     }
 }
+
+/// Point 7 of issue 17: a policy opened in bf16 holds half the f32 weight bytes, and its
+/// sampled actions (T = 5 Euler steps from the same noise, in normalised units of about ±1)
+/// stay within 0.05 of the f32 policy's (measured: at most 0.006 on this checkpoint).
+#[test]
+fn a_bf16_policy_holds_half_the_weights_and_samples_what_the_f32_one_does() {
+    use burn::tensor::Device;
+    use stpi_model::flow::sample_actions;
+    use stpi_model::synthetic::synthetic_inputs;
+    use stpi_train::policy::{OpenOptions, Policy};
+    use stpi_train::precision::{Dtype, Precision, weight_bytes};
+
+    let device = Device::flex();
+    let open = |dtype| {
+        let options = OpenOptions {
+            root: Some(root()),
+            precision: Some(dtype),
+            default_precision: Precision::F32,
+            ..OpenOptions::default()
+        };
+        Policy::open(trained_run(), &device, &options).unwrap()
+    };
+    let (f32, bf16) = (open(Dtype::F32), open(Dtype::Bf16));
+    assert_eq!(
+        2 * weight_bytes(bf16.model()),
+        weight_bytes(f32.model()),
+        "bf16 weights are not half the f32 ones"
+    );
+    let (obs, text) = synthetic_inputs(&f32.model().config, 2, &device);
+    let actions = |policy: &Policy| {
+        let model = policy.model();
+        let plan = model.plan(&obs, text.clone());
+        let chunk = sample_actions(model, &plan, 5, 7).into_data();
+        chunk.convert::<f32>().try_into_vec::<f32>().unwrap()
+    };
+    let (a, b) = (actions(&f32), actions(&bf16));
+    let gap = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    println!(
+        "bf16 policy: max |Δ action| = {gap:.4} over {} values",
+        a.len()
+    );
+    assert!(gap.is_finite() && gap < 0.05, "max |Δ action| {gap}");
+    assert!(
+        a.iter().any(|x| *x != 0.0),
+        "the f32 policy sampled only zeros"
+    );
+}
