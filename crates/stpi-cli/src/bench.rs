@@ -304,6 +304,8 @@ pub fn training_step(
     let base_heap = allocator::reset_heap_peak();
     let mut replicas = Replicas::new(std::slice::from_ref(device));
     let device = replicas.device(0).clone();
+    // The same weights and batch in every process, so that two runs' final losses compare.
+    device.seed(0);
     let precision = Precision {
         frozen: precision::Dtype::F32,
         compute,

@@ -15,6 +15,7 @@ use stpi_train::memory;
 use stpi_train::memory_plan::{
     Dtype, PlanStep, gib, largest_micro_batch, plan, plan_table, policy_weights, split,
 };
+use stpi_train::precision::Precision;
 use stpi_train::setup::open_mixture;
 use stpi_train::signals;
 use stpi_train::stage::StageNumber;
@@ -181,16 +182,31 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
         );
         print!("{}", group_table(&model, &phase.trainable, lora));
     }
-    memory_plan(cli, &loaded, &model_config, &phases);
+    let precision = loaded
+        .config
+        .precision
+        .resolve(cli.device.default_precision());
+    memory_plan(cli, &loaded, &model_config, &phases, precision);
+    println!(
+        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {} ({} in f32)",
+        gib(policy_weights(&model_config, precision.frozen)),
+        precision.frozen.name(),
+        gib(policy_weights(&model_config, Dtype::F32)),
+    );
     Ok(())
 }
 
 /// The memory plan of every phase on each of `--device`'s devices, and with `--device-memory`
 /// the verdict: the largest phase decides.
-fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
+fn memory_plan(
+    cli: &Cli,
+    loaded: &LoadedConfig,
+    model: &StPiConfig,
+    phases: &[Phase],
+    precision: Precision,
+) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
-    let precision = c.precision.resolve(cli.device.default_precision());
     let steps: Vec<PlanStep> = phases
         .iter()
         .map(|phase| PlanStep {
@@ -203,14 +219,12 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             precision,
         })
         .collect();
+    let (frozen, compute) = (precision.frozen.name(), precision.compute.name());
     println!(
         "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), frozen \
-         groups {}, compute {} (with several, the first holds the optimizer and gathers every \
-         replica's gradients)",
-        c.data.batch_size,
-        c.optim.accumulation,
-        precision.frozen.name(),
-        precision.compute.name()
+         groups {frozen}, compute {compute} (with several, the first holds the optimizer and \
+         gathers every replica's gradients)",
+        c.data.batch_size, c.optim.accumulation
     );
     let mut largest = (0.0, String::new());
     for (phase, step) in phases.iter().zip(&steps) {
@@ -221,12 +235,6 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             largest = (planned.total(), phase.recipe.to_string());
         }
     }
-    println!(
-        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {} ({} in f32)",
-        gib(policy_weights(model, precision.frozen)),
-        precision.frozen.name(),
-        gib(policy_weights(model, Dtype::F32)),
-    );
     let Some(capacity) = cli.device_memory else {
         return;
     };
