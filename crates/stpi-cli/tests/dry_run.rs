@@ -366,3 +366,43 @@ fn device_memory_gives_a_verdict_and_the_micro_batch_that_fits() {
         );
     }
 }
+
+#[test]
+fn the_plan_takes_the_devices_default_precision_unless_the_config_sets_it() {
+    let paper = [
+        "--config",
+        "configs/stage3.toml",
+        "--stage",
+        "3",
+        "--dry-run",
+    ];
+    let (ok, text) = train(&paper);
+    assert!(ok, "{text}");
+    for line in [
+        "1 device(s), frozen groups f32, compute f32",
+        "holds 13.72 GiB of weights in f32",
+    ] {
+        assert!(text.contains(line), "{line}\n{text}");
+    }
+    let (ok, text) = train(&[&paper[..], &["--device", "cuda:0"]].concat());
+    assert!(ok, "{text}");
+    for line in [
+        "1 device(s), frozen groups bf16, compute bf16",
+        "458.1 M trainable f32, 3243.1 M frozen bf16",
+        "holds 6.86 GiB of weights in bf16 (13.72 GiB in f32)",
+    ] {
+        assert!(text.contains(line), "{line}\n{text}");
+    }
+    let config = over_stage1("precision.toml", "\n[precision]\ncompute = \"f32\"\n");
+    let (ok, text) = dry(&config, &["--device", "cuda:0"]);
+    assert!(
+        ok && text.contains("frozen groups bf16, compute f32"),
+        "{text}"
+    );
+    let config = over_stage1("precision-bad.toml", "\n[precision]\nmaster = \"f32\"\n");
+    let (ok, text) = dry(&config, &[]);
+    assert!(
+        !ok && text.contains("precision-bad.toml:4") && text.contains("master"),
+        "{text}"
+    );
+}
