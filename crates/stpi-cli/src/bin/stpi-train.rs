@@ -13,8 +13,9 @@ use stpi_train::config::LoadedConfig;
 use stpi_train::config::Phase;
 use stpi_train::memory;
 use stpi_train::memory_plan::{
-    PlanStep, Precision, gib, largest_micro_batch, plan, plan_table, split,
+    Dtype, PlanStep, gib, largest_micro_batch, plan, plan_table, policy_weights, split,
 };
+use stpi_train::precision::Precision;
 use stpi_train::setup::open_mixture;
 use stpi_train::signals;
 use stpi_train::stage::StageNumber;
@@ -116,6 +117,7 @@ fn main() -> ExitCode {
         skip_nonfinite: cli.skip_nonfinite,
         stop_after: cli.stop_after,
         restart: cli.restart,
+        default_precision: cli.device.default_precision(),
     };
     match stpi_kernels::on_compute_pool(|| train(&options, &stop)) {
         Ok(Outcome::Finished(dir)) => {
@@ -182,13 +184,29 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
         );
         print!("{}", group_table(&model, &phase.trainable, lora));
     }
-    memory_plan(cli, &loaded, &model_config, &phases);
+    let precision = loaded
+        .config
+        .precision
+        .resolve(cli.device.default_precision());
+    memory_plan(cli, &loaded, &model_config, &phases, precision);
+    println!(
+        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {} ({} in f32)",
+        gib(policy_weights(&model_config, precision.frozen)),
+        precision.frozen.name(),
+        gib(policy_weights(&model_config, Dtype::F32)),
+    );
     Ok(())
 }
 
 /// The memory plan of every phase on each of `--device`'s devices, and with `--device-memory`
 /// the verdict: the largest phase decides.
-fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
+fn memory_plan(
+    cli: &Cli,
+    loaded: &LoadedConfig,
+    model: &StPiConfig,
+    phases: &[Phase],
+    precision: Precision,
+) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
     let steps: Vec<PlanStep> = phases
@@ -200,12 +218,14 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             micro_batch: c.data.batch_size,
             accumulation: c.optim.accumulation,
             replicas,
-            precision: Precision::F32,
+            precision,
         })
         .collect();
+    let (frozen, compute) = (precision.frozen.name(), precision.compute.name());
     println!(
-        "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), f32 \
-         (with several, the first holds the optimizer and gathers every replica's gradients)",
+        "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), frozen \
+         groups {frozen}, compute {compute} (with several, the first holds the optimizer and \
+         gathers every replica's gradients)",
         c.data.batch_size, c.optim.accumulation
     );
     let mut largest = (0.0, String::new());
