@@ -16,6 +16,7 @@ use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::groups::{ALL_GROUPS, Group};
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
@@ -286,18 +287,18 @@ pub struct StepTiming {
 }
 
 /// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
-/// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay.
-/// `warmup` untimed steps, then `iters` (≥ 1) timed ones.
+/// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay,
+/// under `checkpointing`. `warmup` untimed steps, then `iters` (≥ 1) timed ones.
 pub fn training_step(
     config: &StPiConfig,
     batch: usize,
     device: &Device,
-    warmup: usize,
-    iters: usize,
+    checkpointing: Checkpointing,
+    (warmup, iters): (usize, usize),
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
     let base_heap = allocator::reset_heap_peak();
-    let mut replicas = Replicas::new(std::slice::from_ref(device));
+    let mut replicas = Replicas::new(std::slice::from_ref(device), checkpointing);
     let device = replicas.device(0).clone();
     let mut model = config.init(&device);
     let params = model.num_params();
@@ -347,7 +348,7 @@ pub fn training_step(
     let vlm_tokens = config.layout().len();
     let mib = f64::from(1u32 << 20);
     let heap_peak_mb = allocator::heap_peak().saturating_sub(base_heap) as f64 / mib;
-    let planned_peak_mb = planned_peak(config, batch) / mib;
+    let planned_peak_mb = planned_peak(config, batch, checkpointing) / mib;
     StepTiming {
         params,
         batch,
@@ -368,7 +369,7 @@ pub fn training_step(
 }
 
 /// The plan of [`training_step`]'s step: every group trains, every loss term runs, one device.
-pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
+pub fn planned_peak(config: &StPiConfig, batch: usize, checkpointing: Checkpointing) -> f64 {
     let trainable: Vec<Group> = ALL_GROUPS
         .into_iter()
         .filter(|g| *g != Group::LlmLora)
@@ -381,6 +382,7 @@ pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
         accumulation: 1,
         replicas: 1,
         precision: Precision::F32,
+        checkpointing,
     };
     plan(config, &step).total()
 }
@@ -530,7 +532,7 @@ mod tests {
 
     #[test]
     fn a_timed_step_is_its_three_parts() {
-        let t = training_step(&StPiConfig::tiny(), 1, &Device::flex(), 1, 1);
+        let t = training_step(&StPiConfig::tiny(), 1, &Device::flex(), Checkpointing::None, (1, 1));
         let parts = [t.forward_ms, t.backward_ms, t.optimizer_ms];
         assert!(parts.iter().all(|&ms| ms > 0.0), "{t:?}");
         // The parts are consecutive spans inside the step: together at most all of it.

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use stpi_kernels::{gelu_erf, linear};
 
+use crate::recompute;
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
@@ -343,7 +344,7 @@ impl Dinov2 {
             .encoder
             .layer
             .iter()
-            .fold(x, |x, layer| layer.forward(x));
+            .fold(x, |x, layer| recompute::layer(layer, x, Dinov2Layer::forward));
         self.layernorm.forward(x)
     }
 

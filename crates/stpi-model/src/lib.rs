@@ -26,6 +26,7 @@ pub mod mixture;
 pub mod paligemma;
 pub mod pi05;
 pub mod prompts;
+pub mod recompute;
 pub mod rms_norm;
 pub mod rope;
 pub mod siglip;

@@ -8,8 +8,9 @@ use burn::tensor::{Bool, Int, Tensor};
 
 use crate::attention::grouped_attention;
 use crate::error::ModelError;
-use crate::gemma::{Gemma, GemmaConfig};
-use crate::rope::rope_tables;
+use crate::gemma::{Gemma, GemmaConfig, GemmaLayer};
+use crate::recompute::{self, Value};
+use crate::rope::{RopeTables, rope_tables};
 
 /// One expert's share of a joint forward.
 pub struct ExpertTokens<'a> {
@@ -103,17 +104,93 @@ pub fn joint_forward(
             )
         })
         .collect();
-    let lens: Vec<usize> = experts.iter().map(|e| e.x.dims()[1]).collect();
-    let mut xs: Vec<Tensor<3>> = experts.iter().map(|e| e.x.clone()).collect();
+    let configs: Vec<GemmaConfig> = experts.iter().map(|e| e.decoder.config.clone()).collect();
+    let mut xs: Vec<Tensor<3>> = experts
+        .iter()
+        .map(|e| recompute::cut(Value::Rank3(e.x.clone())).rank3())
+        .collect();
+    // Every layer and the final norm read the same conditioning: cut once.
+    let conds: Vec<Option<Tensor<2>>> = experts
+        .iter()
+        .map(|e| e.cond.clone().map(|c| recompute::cut(Value::Rank2(c)).rank2()))
+        .collect();
     let mut cache = Vec::with_capacity(lead.depth);
 
     for layer in 0..lead.depth {
-        let projected: Vec<_> = experts
+        let layers: Vec<GemmaLayer> = experts
+            .iter()
+            .map(|e| e.decoder.layers[layer].clone())
+            .collect();
+        let mut inputs: Vec<Value> = xs.drain(..).map(Value::Rank3).collect();
+        inputs.extend(conds.iter().flatten().cloned().map(Value::Rank2));
+        if let Some(past) = past {
+            let LayerKv { k, v } = past.layers[layer].clone();
+            inputs.extend([Value::Rank4(k), Value::Rank4(v)]);
+        }
+        let step = JointLayer {
+            configs: configs.clone(),
+            ropes: ropes.clone(),
+            visible: visible.clone(),
+            adaptive: conds.iter().map(Option::is_some).collect(),
+            past: past.is_some(),
+        };
+        let mut outputs = recompute::segment(&layers, inputs, move |layers, inputs| {
+            step.forward(layers, inputs)
+        });
+        let v = outputs.pop().expect("v").rank4();
+        let k = outputs.pop().expect("k").rank4();
+        cache.push(LayerKv { k, v });
+        xs = outputs.into_iter().map(Value::rank3).collect();
+    }
+
+    let hidden = experts
+        .iter()
+        .zip(xs)
+        .zip(&conds)
+        .map(|((e, x), cond)| e.decoder.norm.forward(x, cond.as_ref()).0)
+        .collect();
+    JointOutput {
+        hidden,
+        cache: KvCache { layers: cache },
+    }
+}
+
+/// One layer of [`joint_forward`], as a [`recompute::segment`]: what it reads besides its
+/// inputs, all constant.
+struct JointLayer {
+    configs: Vec<GemmaConfig>,
+    ropes: Vec<RopeTables>,
+    visible: Tensor<3, Bool>,
+    /// Which experts have a conditioning vector among the inputs.
+    adaptive: Vec<bool>,
+    past: bool,
+}
+
+impl JointLayer {
+    /// inputs: each expert's hidden states, then the conditioning vectors of the adaptive
+    /// ones, then the past keys and values when there are some. Returns each expert's new
+    /// hidden states, then this layer's own keys and values.
+    fn forward(&self, layers: &[GemmaLayer], inputs: Vec<Value>) -> Vec<Value> {
+        let n = layers.len();
+        let mut inputs = inputs.into_iter();
+        let xs: Vec<Tensor<3>> = inputs.by_ref().take(n).map(Value::rank3).collect();
+        let conds: Vec<Option<Tensor<2>>> = self
+            .adaptive
+            .iter()
+            .map(|&a| a.then(|| inputs.next().expect("cond").rank2()))
+            .collect();
+        let past = self.past.then(|| {
+            let k = inputs.next().expect("past k").rank4();
+            let v = inputs.next().expect("past v").rank4();
+            LayerKv { k, v }
+        });
+        let projected: Vec<_> = layers
             .iter()
             .zip(&xs)
-            .zip(&ropes)
-            .map(|((e, x), rope)| {
-                e.decoder.layers[layer].project(x.clone(), e.cond.as_ref(), rope, &e.decoder.config)
+            .zip(&self.ropes)
+            .enumerate()
+            .map(|(i, ((layer, x), rope))| {
+                layer.project(x.clone(), conds[i].as_ref(), rope, &self.configs[i])
             })
             .collect();
         let cat = |parts: Vec<Tensor<4>>| Tensor::cat(parts, 2);
@@ -121,34 +198,24 @@ pub fn joint_forward(
         let k = cat(projected.iter().map(|p| p.k.clone()).collect());
         let v = cat(projected.iter().map(|p| p.v.clone()).collect());
         let (k_all, v_all) = match past {
-            Some(past) => {
-                let LayerKv { k: pk, v: pv } = past.layers[layer].clone();
-                (
-                    Tensor::cat(vec![pk, k.clone()], 2),
-                    Tensor::cat(vec![pv, v.clone()], 2),
-                )
-            }
+            Some(LayerKv { k: pk, v: pv }) => (
+                Tensor::cat(vec![pk, k.clone()], 2),
+                Tensor::cat(vec![pv, v.clone()], 2),
+            ),
             None => (k.clone(), v.clone()),
         };
-        cache.push(LayerKv { k, v });
-        let attended = grouped_attention(q, k_all, v_all, visible.clone());
+        let attended = grouped_attention(q, k_all, v_all, self.visible.clone());
 
         let mut start = 0;
-        for (i, (e, p)) in experts.iter().zip(projected).enumerate() {
-            let own = attended.clone().narrow(2, start, lens[i]);
-            start += lens[i];
-            xs[i] = e.decoder.layers[layer].finish(xs[i].clone(), own, p.gate, e.cond.as_ref());
+        let mut outputs = Vec::with_capacity(n + 2);
+        for (i, ((layer, x), p)) in layers.iter().zip(xs).zip(projected).enumerate() {
+            let len = x.dims()[1];
+            let own = attended.clone().narrow(2, start, len);
+            start += len;
+            outputs.push(Value::Rank3(layer.finish(x, own, p.gate, conds[i].as_ref())));
         }
-    }
-
-    let hidden = experts
-        .iter()
-        .zip(xs)
-        .map(|(e, x)| e.decoder.norm.forward(x, e.cond.as_ref()).0)
-        .collect();
-    JointOutput {
-        hidden,
-        cache: KvCache { layers: cache },
+        outputs.extend([Value::Rank4(k), Value::Rank4(v)]);
+        outputs
     }
 }
 

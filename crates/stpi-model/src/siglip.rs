@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use stpi_kernels::{gelu_tanh, linear};
 
+use crate::recompute;
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
@@ -267,7 +268,7 @@ impl Siglip {
             .encoder
             .layers
             .iter()
-            .fold(x, |x, layer| layer.forward(x));
+            .fold(x, |x, layer| recompute::layer(layer, x, SiglipLayer::forward));
         self.post_layernorm.forward(x)
     }
 }

@@ -19,6 +19,7 @@ use crate::heads::{RegressionHead, RegressionHeadConfig};
 use crate::mixture::{ExpertTokens, KvCache, check_compatible, joint_forward};
 use crate::pi05::ActionIo;
 use crate::prompts::{Attention, PromptMask, Prompts, SequenceLayout, Validity};
+use crate::recompute::{self, Value};
 use crate::siglip::{Siglip, SiglipConfig};
 use crate::time_encoder::{TimeEncoder, TimeEncoderConfig};
 
@@ -482,8 +483,11 @@ impl StPi {
         let positions =
             Tensor::<2, Int>::from_data(TensorData::new(start, [batch, horizon]), &device);
         let openpi_time: Vec<f32> = tau.iter().map(|t| 1.0 - t).collect();
+        // Both passes read them: cut once for layer checkpointing.
         let cond = self.action_io.time_conditioning(&openpi_time, &device);
+        let cond = recompute::cut(Value::Rank2(cond)).rank2();
         let suffix = linear(&self.action_io.action_in_proj, noisy);
+        let suffix = recompute::cut(Value::Rank3(suffix)).rank3();
 
         let velocities: Vec<Tensor<3>> = self
             .config

@@ -13,12 +13,20 @@
 //! other's gradient; RMS/LayerNorm, GELU and GeGLU keep their inputs, masked softmax its
 //! output; RoPE keeps its (shared) tables; reshapes, concatenations and sums keep shapes only.
 //! A part of the network none of whose inputs or weights needs a gradient keeps nothing.
+//!
+//! Checkpointing changes what is kept. `ops` (Burn's) recomputes only ops Burn marks
+//! memory-bound, and every tensor the model keeps is an input of a matmul or of a fused kernel
+//! (compute-bound: kept), so its plan is `none`'s (measured: docs/performance.md). `layers`
+//! keeps, of each trainable or tracked transformer stack, only the layers' inputs (and a
+//! decoder layer's keys and values, which the expert reads), and adds one layer's activations:
+//! the one being recomputed in backward.
 
 use burn::tensor::Device;
 use stpi_losses::LossWeights;
 use stpi_model::gemma::GemmaConfig;
 use stpi_model::groups::{Group, parameter_table};
 use stpi_model::lora::LoraConfig;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
 
 /// How a tensor is stored.
@@ -75,6 +83,7 @@ pub struct PlanStep<'a> {
     /// Data-parallel devices.
     pub replicas: usize,
     pub precision: Precision,
+    pub checkpointing: Checkpointing,
 }
 
 /// Bytes at the step's peak on the first device (the one holding the optimizer and receiving
@@ -135,7 +144,8 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
         gradient_sets,
         gradients: (trainable * gradient_sets) as f64 * f32,
         optimizer: 2.0 * trainable as f64 * f32,
-        activations: b * (kept.per_sample * compute + kept.bytes_per_sample) + lora_merged,
+        activations: b * ((kept.per_sample + kept.layer) * compute + kept.bytes_per_sample)
+            + lora_merged,
         lora_merged,
         workspace: b * kept.workspace * compute,
         micro_batch: step.micro_batch,
@@ -151,17 +161,31 @@ struct Kept {
     bytes_per_sample: f64,
     fixed: f64,
     workspace: f64,
+    /// Layer checkpointing: the stacks keep their layers' inputs only…
+    layers: bool,
+    /// …plus, per sample, what the largest layer keeps while it is recomputed.
+    layer: f64,
 }
 
 impl Kept {
     fn transient(&mut self, elements: f64) {
         self.workspace = self.workspace.max(elements);
     }
+
+    /// Under layer checkpointing: what a stack of `depth` layers keeps per layer (`inputs`),
+    /// and what its layer keeps in full while it is recomputed.
+    fn recomputed(&mut self, depth: f64, inputs: f64, layer: f64) {
+        self.per_sample += depth * inputs;
+        self.layer = self.layer.max(layer);
+    }
 }
 
 fn kept(config: &StPiConfig, step: &PlanStep) -> Kept {
     let trains = |g: Group| step.trainable.contains(&g);
-    let mut kept = Kept::default();
+    let mut kept = Kept {
+        layers: step.checkpointing == Checkpointing::Layers,
+        ..Kept::default()
+    };
     let images = (config.observation.frames(config.shape.frames) * config.shape.views) as f64;
     let side = config.vision.image_size as f64;
     // The batch's SigLIP and DINOv2 pixels, f32, alive through the step.
@@ -289,13 +313,19 @@ impl Vit {
 
     /// The patch convolution keeps the batch's pixels, already counted.
     fn keep(&self, images: f64, depth: usize, kept: &mut Kept) {
-        let depth = depth as f64;
         let tokens = images * self.tokens;
         // The final norm's input.
         kept.per_sample += tokens * self.width;
-        kept.per_sample += depth * tokens * self.per_token();
+        let (depth, layer) = (depth as f64, tokens * self.per_token());
         // The fused attention builds an all-visible mask per layer, one byte per score.
-        kept.bytes_per_sample += depth * tokens * self.tokens;
+        let mask = tokens * self.tokens;
+        if kept.layers {
+            kept.recomputed(depth, tokens * self.width, layer);
+            kept.bytes_per_sample += mask;
+        } else {
+            kept.per_sample += depth * layer;
+            kept.bytes_per_sample += depth * mask;
+        }
         // Scores and their gradient beside the kept probabilities.
         kept.transient(2.0 * tokens * self.heads * self.tokens);
     }
@@ -340,9 +370,16 @@ impl Decoder<'_> {
         // Layer inputs (RMSNorm keeps them) where they need a gradient: all but the first
         // layer's when only the projections make the stack tracked.
         let inputs = if tracked { depth } else { depth - 1.0 };
-        kept.per_sample += depth * self.tokens * per_token + inputs * self.tokens * d;
-        // k and v over every key, the RoPE tables, and the final norm's input.
-        kept.per_sample += depth * 2.0 * kv * self.keys + 2.0 * self.tokens * c.head_dim as f64;
+        // With k and v over every key.
+        let layer = self.tokens * (per_token + d) + 2.0 * kv * self.keys;
+        if kept.layers {
+            // Its keys and values are outputs, which the expert reads.
+            kept.recomputed(depth, self.tokens * (d + 2.0 * kv), layer);
+        } else {
+            kept.per_sample += depth * layer - (depth - inputs) * self.tokens * d;
+        }
+        // The RoPE tables and the final norm's input.
+        kept.per_sample += 2.0 * self.tokens * c.head_dim as f64;
         kept.per_sample += self.tokens * d * (1.0 + w);
         // The mask, one byte per (query, key), shared by every layer.
         kept.bytes_per_sample += self.tokens * self.keys;
@@ -498,6 +535,7 @@ mod tests {
             accumulation: 1,
             replicas: 1,
             precision: Precision::F32,
+            checkpointing: Checkpointing::None,
         }
     }
 

@@ -3,12 +3,17 @@
 //! replicas refreshed from the model the optimizer updated. What each replica computes, and how
 //! the gradients are summed, is [`crate::step::train_step`]'s.
 //!
+//! The replicas' devices also carry the step's activation-memory mode: Burn's gradient
+//! checkpointing is a property of the autodiff device, and layer checkpointing one of how a
+//! replica runs its micro-step ([`crate::step::train_step`]).
+//!
 //! Burn 0.22's collectives (`burn::tensor::distributed::all_reduce`) exist only on its CubeCL
 //! backends, so the gather is a device-to-device copy rather than an all-reduce.
 
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPi;
 
 pub struct Replicas {
@@ -18,16 +23,26 @@ pub struct Replicas {
     gather: Device,
     /// Copies of the model on `devices[1..]`.
     others: Vec<StPi>,
+    checkpointing: Checkpointing,
 }
 
 impl Replicas {
     /// `devices` without autodiff, the first being the main one.
-    pub fn new(devices: &[Device]) -> Self {
+    pub fn new(devices: &[Device], checkpointing: Checkpointing) -> Self {
+        let autodiff = |d: &Device| match checkpointing {
+            Checkpointing::Ops => d.clone().autodiff().gradient_checkpointing(),
+            Checkpointing::None | Checkpointing::Layers => d.clone().autodiff(),
+        };
         Replicas {
             gather: devices[0].clone(),
-            devices: devices.iter().map(|d| d.clone().autodiff()).collect(),
+            devices: devices.iter().map(autodiff).collect(),
             others: Vec::new(),
+            checkpointing,
         }
+    }
+
+    pub fn checkpointing(&self) -> Checkpointing {
+        self.checkpointing
     }
 
     pub fn len(&self) -> usize {

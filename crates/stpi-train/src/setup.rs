@@ -22,6 +22,7 @@ use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, TrainConfig, model_config};
 use crate::error::TrainError;
 use crate::optimizer::AdamW;
+use crate::replicas::Replicas;
 use crate::run_folder;
 use crate::stage::StageNumber;
 use crate::train::{ResumeFrom, TrainOptions};
@@ -98,9 +99,9 @@ pub fn open_mixture(loaded: &LoadedConfig) -> Result<Mixture, TrainError> {
     Ok(mixture)
 }
 
-/// Prepares the run `options` describe on `device` (autodiff, the first replica's), and its
-/// model.
-pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), TrainError> {
+/// Prepares the run `options` describe, its replicas (the devices made autodiff as the
+/// config's `[memory]` says), and its model on the first replica's device.
+pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainError> {
     let loaded = LoadedConfig::load(&options.config)?;
     loaded.validate()?;
     loaded.check_inputs()?;
@@ -120,6 +121,8 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         &config_toml,
     )?;
     let resumed_dir = resumed.as_ref().map(|(dir, _)| dir.as_path());
+    let replicas = Replicas::new(&options.devices, config.memory.checkpointing);
+    let device = replicas.device(0);
     let model = build_model(options, &loaded, &model_config, resumed_dir, device)?;
 
     let norm_stats = match &resumed {
@@ -159,7 +162,7 @@ pub fn setup(options: &TrainOptions, device: &Device) -> Result<(Setup, StPi), T
         resumed: resumed.map(|(dir, _)| dir),
         loaded,
     };
-    Ok((setup, model))
+    Ok((setup, model, replicas))
 }
 
 /// Claims the run folder for a new run, or finds and checks the checkpoint a resume continues

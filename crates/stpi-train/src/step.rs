@@ -7,6 +7,7 @@
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::{Device, Tensor};
 use stpi_losses::{LossError, LossLog, LossWeights};
+use stpi_model::recompute::{self, Checkpointing, Recording};
 use stpi_model::stpi::StPi;
 
 use crate::batch::ModelBatch;
@@ -115,14 +116,22 @@ pub fn train_step(
     let (scale, weights) = (1.0 / (step.accumulation * width) as f64, step.weights);
     // One micro-batch on one replica. A non-finite loss is not backpropagated: its step updates
     // nothing.
+    let layers = replicas.checkpointing() == Checkpointing::Layers;
     let micro_step = |replica: &StPi, (batch, draw): (ModelBatch, Draw)| {
-        let breakdown = objective(replica, &batch, &weights, draw)?;
+        let run = || objective(replica, &batch, &weights, draw);
+        let (breakdown, recording) = if layers {
+            let (breakdown, recording) = recompute::record(run);
+            (breakdown?, Some(recording))
+        } else {
+            (run()?, None)
+        };
         let log = breakdown.to_log();
         watch.ended(Part::Objective);
         if !log.total.is_finite() {
             return Ok((log, None));
         }
-        let grads = replicas.gather(backward(breakdown.total, scale, replica), replica);
+        let grads = backward(breakdown.total, scale, replica, recording);
+        let grads = replicas.gather(grads, replica);
         watch.ended(Part::Backward);
         Ok::<_, LossError>((log, Some(grads)))
     };
@@ -176,14 +185,23 @@ pub fn train_step(
     ))
 }
 
-/// The gradients of `loss · scale` with respect to `replica`'s parameters.
-fn backward(loss: Tensor<1>, scale: f64, replica: &StPi) -> GradientsParams {
+/// The gradients of `loss · scale` with respect to `replica`'s parameters, through the
+/// layers its forward `recording` left for recomputation when there is one.
+fn backward(
+    loss: Tensor<1>,
+    scale: f64,
+    replica: &StPi,
+    recording: Option<Recording>,
+) -> GradientsParams {
     let loss = if scale == 1.0 {
         loss
     } else {
         loss.mul_scalar(scale)
     };
-    GradientsParams::from_grads(loss.backward(), replica)
+    match recording {
+        Some(recording) => recording.backward(loss, replica),
+        None => GradientsParams::from_grads(loss.backward(), replica),
+    }
 }
 
 impl Step<'_> {

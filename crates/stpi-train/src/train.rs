@@ -63,8 +63,7 @@ pub enum Outcome {
 /// Runs (or continues) one stage. `stop` is raised by Ctrl-C or SIGTERM
 /// ([`crate::signals::listen`]).
 pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
-    let mut replicas = Replicas::new(&options.devices);
-    let (mut run, mut model) = setup(options, replicas.device(0))?;
+    let (mut run, mut model, mut replicas) = setup(options)?;
     let total = run.total_steps();
     if let Some(dir) = &run.resumed {
         println!("resuming {} at step {} of {total}", dir.display(), run.step);

@@ -10,6 +10,7 @@ use stpi_cli::bench::{
 };
 use stpi_cli::device::DeviceChoice;
 use stpi_kernels::on_compute_pool;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
 use stpi_train::trained::Trained;
 
@@ -70,6 +71,10 @@ enum Command {
         /// Timed steps; medians are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
+        /// What the step keeps for backward: none, ops (Burn's gradient checkpointing) or
+        /// layers (every transformer layer recomputed), as `[memory] checkpointing` says.
+        #[arg(long, default_value = "none", value_parser = checkpointing)]
+        checkpointing: Checkpointing,
     },
     /// Latency of one re-plan (plan, greedy captions, T Euler steps) on synthetic inputs.
     Infer {
@@ -119,7 +124,8 @@ fn run(cli: Cli, device: Device) {
             batch,
             warmup,
             iters,
-        } => bench_step(&preset, batch, warmup, iters, &device).map(|mut report| {
+            checkpointing,
+        } => bench_step(&preset, batch, checkpointing, (warmup, iters), &device).map(|mut report| {
             report["fused_kernels"] = (!cli.composed_ops).into();
             report
         }),
@@ -180,11 +186,18 @@ fn bench_gemma(
     }))
 }
 
+fn checkpointing(value: &str) -> Result<Checkpointing, String> {
+    [Checkpointing::None, Checkpointing::Ops, Checkpointing::Layers]
+        .into_iter()
+        .find(|mode| mode.name() == value)
+        .ok_or_else(|| format!("expected none, ops or layers, got {value}"))
+}
+
 fn bench_step(
     preset: &str,
     batch: usize,
-    warmup: usize,
-    iters: usize,
+    checkpointing: Checkpointing,
+    (warmup, iters): (usize, usize),
     device: &Device,
 ) -> Result<serde_json::Value, Refusal> {
     let Some(config) = step_preset(preset) else {
@@ -193,9 +206,10 @@ fn bench_step(
     if iters == 0 || batch == 0 {
         return Err(usage("--iters and --batch must be at least 1"));
     }
-    let timing = training_step(&config, batch, device, warmup, iters);
+    let timing = training_step(&config, batch, device, checkpointing, (warmup, iters));
     Ok(serde_json::json!({
         "preset": preset,
+        "checkpointing": checkpointing.name(),
         "timing": timing,
         "matmul_gflops": matmul_gflops(device, 10),
     }))

@@ -199,6 +199,7 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             accumulation: c.optim.accumulation,
             replicas,
             precision: Precision::F32,
+            checkpointing: c.memory.checkpointing,
         })
         .collect();
     println!(

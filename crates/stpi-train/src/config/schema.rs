@@ -11,6 +11,7 @@ use stpi_model::dual_generator::Generators;
 use stpi_model::fusion::Observation;
 use stpi_model::lora::LoraConfig;
 use stpi_model::prompts::PromptMask;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
 
 use crate::stage::StageNumber;
@@ -44,6 +45,25 @@ pub struct TrainConfig {
     pub init: InitConfig,
     #[serde(default)]
     pub skip_nonfinite: SkipConfig,
+    /// Left out of the resolved config while it is the default, so that a run without a
+    /// `[memory]` table saves the checkpoint bytes it saved before the table existed.
+    #[serde(default, skip_serializing_if = "MemoryConfig::is_default")]
+    pub memory: MemoryConfig,
+}
+
+/// What a step keeps for backward (docs/performance.md has each mode's memory and time).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MemoryConfig {
+    /// `none`, `ops` (Burn's own gradient checkpointing) or `layers` (every transformer layer
+    /// recomputed in backward from its input). Gradients are the same in every mode.
+    pub checkpointing: Checkpointing,
+}
+
+impl MemoryConfig {
+    fn is_default(&self) -> bool {
+        *self == MemoryConfig::default()
+    }
 }
 
 /// The model: a named preset, with the paper's ablation switches on top.
