@@ -16,8 +16,8 @@ use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
-use stpi_model::recompute::Checkpointing;
 use stpi_model::groups::{ALL_GROUPS, Group};
+use stpi_model::recompute::Checkpointing;
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
 use stpi_model::synthetic::synthetic_inputs;
@@ -532,7 +532,13 @@ mod tests {
 
     #[test]
     fn a_timed_step_is_its_three_parts() {
-        let t = training_step(&StPiConfig::tiny(), 1, &Device::flex(), Checkpointing::None, (1, 1));
+        let t = training_step(
+            &StPiConfig::tiny(),
+            1,
+            &Device::flex(),
+            Checkpointing::None,
+            (1, 1),
+        );
         let parts = [t.forward_ms, t.backward_ms, t.optimizer_ms];
         assert!(parts.iter().all(|&ms| ms > 0.0), "{t:?}");
         // The parts are consecutive spans inside the step: together at most all of it.

@@ -34,7 +34,8 @@ struct Collect<'a>(&'a GradientsParams, Vec<Vec<f32>>);
 impl ModuleVisitor for Collect<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         let grad = self.0.get::<D>(param.id);
-        self.1.push(grad.map_or_else(Vec::new, |g| g.into_data().try_to_vec().expect("f32")));
+        self.1
+            .push(grad.map_or_else(Vec::new, |g| g.into_data().try_to_vec().expect("f32")));
     }
 }
 
@@ -89,7 +90,11 @@ fn ops_and_layers_give_the_taped_gradients() {
     assert_eq!(ops, taped);
 
     let reached = taped.iter().filter(|g| !g.is_empty()).count();
-    assert!(reached > taped.len() * 9 / 10, "{reached} of {}", taped.len());
+    assert!(
+        reached > taped.len() * 9 / 10,
+        "{reached} of {}",
+        taped.len()
+    );
 
     let (layers_loss, layers) = step(Checkpointing::Layers);
     let shapes = |grads: &[Vec<f32>]| grads.iter().map(Vec::len).collect::<Vec<_>>();

@@ -13,12 +13,12 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use stpi_kernels::{gelu_erf, linear};
 
-use crate::recompute;
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::interpolate::bicubic_antialiased;
 use crate::layer_norm::LayerNorm;
+use crate::recompute;
 use crate::siglip::check_vit_sizes;
 
 /// Sizes of a DINOv2-with-registers ViT.
@@ -340,11 +340,9 @@ impl Dinov2 {
     /// → [batch, 1 + registers + patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
         let x = self.embeddings.forward(pixel_values);
-        let x = self
-            .encoder
-            .layer
-            .iter()
-            .fold(x, |x, layer| recompute::layer(layer, x, Dinov2Layer::forward));
+        let x = self.encoder.layer.iter().fold(x, |x, layer| {
+            recompute::layer(layer, x, Dinov2Layer::forward)
+        });
         self.layernorm.forward(x)
     }
 

@@ -112,7 +112,11 @@ pub fn joint_forward(
     // Every layer and the final norm read the same conditioning: cut once.
     let conds: Vec<Option<Tensor<2>>> = experts
         .iter()
-        .map(|e| e.cond.clone().map(|c| recompute::cut(Value::Rank2(c)).rank2()))
+        .map(|e| {
+            e.cond
+                .clone()
+                .map(|c| recompute::cut(Value::Rank2(c)).rank2())
+        })
         .collect();
     let mut cache = Vec::with_capacity(lead.depth);
 
@@ -212,7 +216,12 @@ impl JointLayer {
             let len = x.dims()[1];
             let own = attended.clone().narrow(2, start, len);
             start += len;
-            outputs.push(Value::Rank3(layer.finish(x, own, p.gate, conds[i].as_ref())));
+            outputs.push(Value::Rank3(layer.finish(
+                x,
+                own,
+                p.gate,
+                conds[i].as_ref(),
+            )));
         }
         outputs.extend([Value::Rank4(k), Value::Rank4(v)]);
         outputs

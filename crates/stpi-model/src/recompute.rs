@@ -154,7 +154,10 @@ struct Segment {
 
 enum Event {
     /// `original` (taped glue) stands behind leaf `leaf` from here on.
-    Cut { original: Value, leaf: usize },
+    Cut {
+        original: Value,
+        leaf: usize,
+    },
     Segment(Segment),
 }
 
@@ -184,14 +187,22 @@ fn push_leaf(value: Value) -> usize {
 }
 
 fn push_event(event: Event) {
-    RECORDING.with(|r| r.borrow_mut().as_mut().expect("recording").events.push(event));
+    RECORDING.with(|r| {
+        r.borrow_mut()
+            .as_mut()
+            .expect("recording")
+            .events
+            .push(event)
+    });
 }
 
 /// Runs `forward` (one micro-batch's, on this thread) with layer checkpointing.
 pub fn record<T>(forward: impl FnOnce() -> T) -> (T, Recording) {
     RECORDING.with(|r| *r.borrow_mut() = Some(Recording::default()));
     let out = forward();
-    let recording = RECORDING.with(|r| r.borrow_mut().take()).expect("recording");
+    let recording = RECORDING
+        .with(|r| r.borrow_mut().take())
+        .expect("recording");
     (out, recording)
 }
 
@@ -220,7 +231,9 @@ pub fn segment<M: Module + 'static>(
     inputs: Vec<Value>,
     forward: impl Fn(&M, Vec<Value>) -> Vec<Value> + 'static,
 ) -> Vec<Value> {
-    let needs_grad = inputs.iter().any(Value::is_tracked) || trains(module);
+    // First: it initialises lazy weights, which the frozen copy below must not see uninitialised.
+    let trains = trains(module);
+    let needs_grad = trains || inputs.iter().any(Value::is_tracked);
     if !recording() || !needs_grad {
         return forward(module, inputs);
     }
@@ -239,19 +252,25 @@ pub fn segment<M: Module + 'static>(
 }
 
 /// A layer of one tensor in, one out (a ViT block), as a [`segment`].
-pub fn layer<M: Module + 'static>(module: &M, x: Tensor<3>, forward: fn(&M, Tensor<3>) -> Tensor<3>) -> Tensor<3> {
+pub fn layer<M: Module + 'static>(
+    module: &M,
+    x: Tensor<3>,
+    forward: fn(&M, Tensor<3>) -> Tensor<3>,
+) -> Tensor<3> {
     let mut out = segment(module, vec![Value::Rank3(x)], move |m, mut inputs| {
         vec![Value::Rank3(forward(m, inputs.remove(0).rank3()))]
     });
     out.remove(0).rank3()
 }
 
-/// Whether any weight of `module` needs a gradient.
+/// Whether any weight of `module` needs a gradient. Initialises the lazy ones, as the layer's
+/// forward would: a copy of a lazy parameter shares its initialiser, so the copy frozen for
+/// the tapeless forward would freeze the original too.
 fn trains<M: Module>(module: &M) -> bool {
     struct Trains(bool);
     impl ModuleVisitor for Trains {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.0 |= param.is_require_grad();
+            self.0 |= param.val().is_require_grad();
         }
     }
     let mut visitor = Trains(false);
@@ -322,7 +341,13 @@ impl Recording {
         let inputs: Vec<Value> = segment
             .inputs
             .iter()
-            .map(|v| if v.is_tracked() { v.clone().leaf() } else { v.clone() })
+            .map(|v| {
+                if v.is_tracked() {
+                    v.clone().leaf()
+                } else {
+                    v.clone()
+                }
+            })
             .collect();
         let outputs = (segment.forward)(inputs.clone());
         let seed = outputs

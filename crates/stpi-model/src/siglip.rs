@@ -12,11 +12,11 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use stpi_kernels::{gelu_tanh, linear};
 
-use crate::recompute;
 use crate::attention::self_attention;
 use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::layer_norm::LayerNorm;
+use crate::recompute;
 
 /// Sizes of a SigLIP vision tower.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -264,11 +264,9 @@ impl Siglip {
     /// → [batch, patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
         let x = self.embeddings.forward(pixel_values);
-        let x = self
-            .encoder
-            .layers
-            .iter()
-            .fold(x, |x, layer| recompute::layer(layer, x, SiglipLayer::forward));
+        let x = self.encoder.layers.iter().fold(x, |x, layer| {
+            recompute::layer(layer, x, SiglipLayer::forward)
+        });
         self.post_layernorm.forward(x)
     }
 }

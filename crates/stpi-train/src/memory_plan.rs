@@ -107,6 +107,7 @@ pub struct MemoryPlan {
     /// The largest transient of one op at this micro-batch.
     pub workspace: f64,
     pub micro_batch: usize,
+    pub checkpointing: Checkpointing,
 }
 
 impl MemoryPlan {
@@ -149,6 +150,7 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
         lora_merged,
         workspace: b * kept.workspace * compute,
         micro_batch: step.micro_batch,
+        checkpointing: step.checkpointing,
     }
 }
 
@@ -493,9 +495,14 @@ pub fn plan_table(plan: &MemoryPlan, precision: Precision) -> String {
             "activations",
             plan.activations,
             format!(
-                "kept for backward at micro-batch {}, {}; LoRA's merged weights {}",
+                "kept for backward at micro-batch {}, {}{}; LoRA's merged weights {}",
                 plan.micro_batch,
                 precision.compute.name(),
+                match plan.checkpointing {
+                    Checkpointing::None => "",
+                    Checkpointing::Ops => ", Burn's op checkpointing",
+                    Checkpointing::Layers => ", layers recomputed",
+                },
                 gib(plan.lora_merged)
             ),
         ),
@@ -574,6 +581,24 @@ mod tests {
         assert_eq!(p.workspace, 2.0 * 3.0 * 42.0 * 128.0 * 4.0);
         let sum = p.weights + p.gradients + p.optimizer + p.activations + p.workspace;
         assert_eq!(p.total(), sum);
+    }
+
+    #[test]
+    fn layer_checkpointing_keeps_layer_inputs_and_one_layer() {
+        let config = StPiConfig::tiny();
+        let mut s = step(&[Group::Fusion], SPATIAL_ONLY, 2);
+        let none = plan(&config, &s);
+        s.checkpointing = Checkpointing::Ops;
+        assert_eq!(plan(&config, &s), none);
+        s.checkpointing = Checkpointing::Layers;
+        let layers = plan(&config, &s);
+        // Per sample, in elements: the fusion's input 4608, the RoPE tables 1344 and the final
+        // norm's input 2688 as without checkpointing; per VLM layer its input and its own k
+        // and v, 2 × 42 × (64 + 2 × 16) = 8064; and the layer being recomputed, 42 × (552 +
+        // 64) + 2 × 16 × 42 = 27216. The bytes (pixels, mask) are unchanged.
+        let per_sample = (4608.0 + 1344.0 + 2688.0 + 8064.0 + 27_216.0) * 4.0 + 150_528.0 + 1764.0;
+        assert_eq!(layers.activations, 2.0 * per_sample);
+        assert_eq!(layers.workspace, none.workspace);
     }
 
     #[test]

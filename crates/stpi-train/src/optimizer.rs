@@ -12,7 +12,7 @@ use std::path::Path;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, GradientCheckpointingStrategy, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors, View};
 
 use crate::config::OptimConfig;
@@ -306,6 +306,7 @@ impl ModuleMapper for Updater<'_> {
         let Some(grad) = self.grads.remove::<D>(id) else {
             return Param::from_mapped_value(id, tensor, mapper);
         };
+        let context = tensor.gradient_checkpointing_strategy();
         let path = self.path.join(".");
         let shape = tensor.shape();
         let n = shape.num_elements();
@@ -316,7 +317,7 @@ impl ModuleMapper for Updater<'_> {
             let (value, finite) =
                 host_update(o, path.clone(), tensor.inner(), grad, self.grad_scale, lr);
             self.finite.push((path, Finite::Checked(finite)));
-            return Param::from_mapped_value(id, Tensor::from_inner(value).require_grad(), mapper);
+            return Param::from_mapped_value(id, trainable(value, context), mapper);
         }
         let grad = if self.grad_scale == 1.0 {
             grad
@@ -371,9 +372,23 @@ impl ModuleMapper for Updater<'_> {
                 exp_avg_sq,
             },
         );
-        let value = Tensor::from_inner(value.reshape(shape)).require_grad();
-        Param::from_mapped_value(id, value, mapper)
+        Param::from_mapped_value(id, trainable(value.reshape(shape), context), mapper)
     }
+}
+
+/// An updated value (without autodiff) as a trainable parameter with the gradient
+/// checkpointing of the one it replaces: Burn refuses an op whose operands carry different
+/// strategies, and `[memory] checkpointing = "ops"` gives the replicas' devices Burn's.
+fn trainable<const D: usize>(
+    value: Tensor<D>,
+    context: Option<GradientCheckpointingStrategy>,
+) -> Tensor<D> {
+    let value = Tensor::from_inner(value);
+    match context {
+        Some(strategy) => value.with_gradient_checkpointing_strategy(strategy),
+        None => value,
+    }
+    .require_grad()
 }
 
 /// The CPU path of one parameter's update: the values, gradient and moments as host slices,

@@ -125,10 +125,12 @@ fn run(cli: Cli, device: Device) {
             warmup,
             iters,
             checkpointing,
-        } => bench_step(&preset, batch, checkpointing, (warmup, iters), &device).map(|mut report| {
-            report["fused_kernels"] = (!cli.composed_ops).into();
-            report
-        }),
+        } => {
+            bench_step(&preset, batch, checkpointing, (warmup, iters), &device).map(|mut report| {
+                report["fused_kernels"] = (!cli.composed_ops).into();
+                report
+            })
+        }
         Command::Infer {
             checkpoint,
             preset,
@@ -187,10 +189,14 @@ fn bench_gemma(
 }
 
 fn checkpointing(value: &str) -> Result<Checkpointing, String> {
-    [Checkpointing::None, Checkpointing::Ops, Checkpointing::Layers]
-        .into_iter()
-        .find(|mode| mode.name() == value)
-        .ok_or_else(|| format!("expected none, ops or layers, got {value}"))
+    [
+        Checkpointing::None,
+        Checkpointing::Ops,
+        Checkpointing::Layers,
+    ]
+    .into_iter()
+    .find(|mode| mode.name() == value)
+    .ok_or_else(|| format!("expected none, ops or layers, got {value}"))
 }
 
 fn bench_step(

@@ -15,8 +15,8 @@ mod validation;
 use std::path::{Path, PathBuf};
 
 pub use schema::{
-    CheckpointConfig, InitConfig, LossOverride, MemoryConfig, ModelConfig, OptimConfig, PhaseConfig, Pretrained,
-    ScheduleConfig, SkipConfig, TrainConfig, model_config,
+    CheckpointConfig, InitConfig, LossOverride, MemoryConfig, ModelConfig, OptimConfig,
+    PhaseConfig, Pretrained, ScheduleConfig, SkipConfig, TrainConfig, model_config,
 };
 pub use stpi_config::{ConfigError, FieldPath, Key, Preset};
 pub use stpi_data::config::Normalization;
