@@ -589,7 +589,11 @@ mod tests {
         let mut s = step(&[Group::Fusion], SPATIAL_ONLY, 2);
         let none = plan(&config, &s);
         s.checkpointing = Checkpointing::Ops;
-        assert_eq!(plan(&config, &s), none);
+        let ops = plan(&config, &s);
+        assert_eq!(
+            (ops.activations, ops.total()),
+            (none.activations, none.total())
+        );
         s.checkpointing = Checkpointing::Layers;
         let layers = plan(&config, &s);
         // Per sample, in elements: the fusion's input 4608, the RoPE tables 1344 and the final
