@@ -17,6 +17,7 @@ use stpi_model::dinov2::Dinov2Config;
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::gemma::GemmaConfig;
 use stpi_model::groups::{ALL_GROUPS, Group};
+use stpi_model::recompute::Checkpointing;
 use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
 use stpi_model::synthetic::synthetic_inputs;
@@ -291,18 +292,19 @@ pub struct StepTiming {
 
 /// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
 /// every loss weighted (SPEC §4 defaults), global-norm clip at 1, AdamW with weight decay,
-/// activations in `compute` (every group trains, so every weight is an f32 master).
-/// `warmup` untimed steps, then `iters` (≥ 1) timed ones.
+/// activations in `compute` (every group trains, so every weight is an f32 master), under
+/// `checkpointing`. `warmup` untimed steps, then `iters` (≥ 1) timed ones.
 pub fn training_step(
     config: &StPiConfig,
     batch: usize,
     device: &Device,
     compute: precision::Dtype,
+    checkpointing: Checkpointing,
     (warmup, iters): (usize, usize),
 ) -> StepTiming {
     let base_rss_mb = rss_mb();
     let base_heap = allocator::reset_heap_peak();
-    let mut replicas = Replicas::new(std::slice::from_ref(device));
+    let mut replicas = Replicas::new(std::slice::from_ref(device), checkpointing);
     let device = replicas.device(0).clone();
     // The same weights and batch in every process, so that two runs' final losses compare.
     device.seed(0);
@@ -361,7 +363,7 @@ pub fn training_step(
     let vlm_tokens = config.layout().len();
     let mib = f64::from(1u32 << 20);
     let heap_peak_mb = allocator::heap_peak().saturating_sub(base_heap) as f64 / mib;
-    let planned_peak_mb = planned_peak(config, batch, precision) / mib;
+    let planned_peak_mb = planned_peak(config, batch, precision, checkpointing) / mib;
     StepTiming {
         params,
         batch,
@@ -383,7 +385,12 @@ pub fn training_step(
 }
 
 /// The plan of [`training_step`]'s step: every group trains, every loss term runs, one device.
-pub fn planned_peak(config: &StPiConfig, batch: usize, precision: Precision) -> f64 {
+pub fn planned_peak(
+    config: &StPiConfig,
+    batch: usize,
+    precision: Precision,
+    checkpointing: Checkpointing,
+) -> f64 {
     let trainable: Vec<Group> = ALL_GROUPS
         .into_iter()
         .filter(|g| *g != Group::LlmLora)
@@ -396,6 +403,7 @@ pub fn planned_peak(config: &StPiConfig, batch: usize, precision: Precision) -> 
         accumulation: 1,
         replicas: 1,
         precision,
+        checkpointing,
     };
     plan(config, &step).total()
 }
@@ -550,6 +558,7 @@ mod tests {
             1,
             &Device::flex(),
             precision::Dtype::F32,
+            Checkpointing::None,
             (1, 1),
         );
         let parts = [t.forward_ms, t.backward_ms, t.optimizer_ms];

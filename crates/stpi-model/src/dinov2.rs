@@ -19,6 +19,7 @@ use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field}
 use crate::init::{INITIALIZER_RANGE, normal_conv, normal_linear};
 use crate::interpolate::bicubic_antialiased;
 use crate::layer_norm::LayerNorm;
+use crate::recompute;
 use crate::siglip::check_vit_sizes;
 
 /// Sizes of a DINOv2-with-registers ViT.
@@ -345,11 +346,9 @@ impl Dinov2 {
     /// → [batch, 1 + registers + patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
         let x = self.embeddings.forward(pixel_values);
-        let x = self
-            .encoder
-            .layer
-            .iter()
-            .fold(x, |x, layer| layer.forward(x));
+        let x = self.encoder.layer.iter().fold(x, |x, layer| {
+            recompute::layer(layer, x, Dinov2Layer::forward)
+        });
         self.layernorm.forward(x)
     }
 

@@ -17,6 +17,7 @@ use crate::error::ModelError;
 use crate::hf_config::{optional_f64, optional_usize, require_value, usize_field};
 use crate::init::{lecun_normal_conv, normal_embedding, xavier_linear};
 use crate::layer_norm::LayerNorm;
+use crate::recompute;
 
 /// Sizes of a SigLIP vision tower.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -272,11 +273,9 @@ impl Siglip {
     /// → [batch, patches, width]
     pub fn forward(&self, pixel_values: Tensor<4>) -> Tensor<3> {
         let x = self.embeddings.forward(pixel_values);
-        let x = self
-            .encoder
-            .layers
-            .iter()
-            .fold(x, |x, layer| layer.forward(x));
+        let x = self.encoder.layers.iter().fold(x, |x, layer| {
+            recompute::layer(layer, x, SiglipLayer::forward)
+        });
         self.post_layernorm.forward(x)
     }
 }

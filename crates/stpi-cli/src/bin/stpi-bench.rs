@@ -11,6 +11,7 @@ use stpi_cli::bench::{
 use stpi_cli::device::DeviceChoice;
 use stpi_kernels::on_compute_pool;
 use stpi_model::groups::ALL_GROUPS;
+use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
 use stpi_train::precision::{self, Dtype, Precision};
 use stpi_train::trained::Trained;
@@ -76,6 +77,10 @@ enum Command {
         /// group trains, so none is stored in bf16).
         #[arg(long, default_value = "f32")]
         precision: Dtype,
+        /// What the step keeps for backward: none, ops (Burn's gradient checkpointing) or
+        /// layers (every transformer layer recomputed), as `[memory] checkpointing` says.
+        #[arg(long, default_value = "none", value_parser = checkpointing)]
+        checkpointing: Checkpointing,
     },
     /// Latency of one re-plan (plan, greedy captions, T Euler steps) on synthetic inputs.
     Infer {
@@ -130,7 +135,15 @@ fn run(cli: Cli, device: Device) {
             warmup,
             iters,
             precision,
-        } => bench_step(&preset, batch, precision, (warmup, iters), &device).map(|mut report| {
+            checkpointing,
+        } => bench_step(
+            &preset,
+            batch,
+            (precision, checkpointing),
+            (warmup, iters),
+            &device,
+        )
+        .map(|mut report| {
             report["fused_kernels"] = (!cli.composed_ops).into();
             report
         }),
@@ -198,10 +211,21 @@ fn bench_gemma(
     }))
 }
 
+fn checkpointing(value: &str) -> Result<Checkpointing, String> {
+    [
+        Checkpointing::None,
+        Checkpointing::Ops,
+        Checkpointing::Layers,
+    ]
+    .into_iter()
+    .find(|mode| mode.name() == value)
+    .ok_or_else(|| format!("expected none, ops or layers, got {value}"))
+}
+
 fn bench_step(
     preset: &str,
     batch: usize,
-    precision: Dtype,
+    (precision, checkpointing): (Dtype, Checkpointing),
     (warmup, iters): (usize, usize),
     device: &Device,
 ) -> Result<serde_json::Value, Refusal> {
@@ -211,10 +235,18 @@ fn bench_step(
     if iters == 0 || batch == 0 {
         return Err(usage("--iters and --batch must be at least 1"));
     }
-    let timing = training_step(&config, batch, device, precision, (warmup, iters));
+    let timing = training_step(
+        &config,
+        batch,
+        device,
+        precision,
+        checkpointing,
+        (warmup, iters),
+    );
     Ok(serde_json::json!({
         "preset": preset,
         "precision": precision.name(),
+        "checkpointing": checkpointing.name(),
         "timing": timing,
         "matmul_gflops": matmul_gflops(device, 10),
     }))

@@ -219,6 +219,7 @@ fn memory_plan(
             accumulation: c.optim.accumulation,
             replicas,
             precision,
+            checkpointing: c.memory.checkpointing,
         })
         .collect();
     let (frozen, compute) = (precision.frozen.name(), precision.compute.name());
