@@ -8,7 +8,8 @@
 //! - the run: [`config`] (TOML with includes), [`stage`] (the SPEC §6 recipe as data),
 //!   [`setup`] (a run prepared: resume checks, model, statistics), [`train`] (the loop),
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
-//!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`schedule`] (warmup +
+//!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`gradient_sum`] (how the
+//!   replicas sum their gradients: Burn's all-reduce or a gather), [`schedule`] (warmup +
 //!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
 //!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
 //!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
@@ -25,6 +26,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod gradient_sum;
 pub mod loss_plot;
 pub mod memory;
 pub mod memory_plan;

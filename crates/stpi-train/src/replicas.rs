@@ -1,21 +1,22 @@
 //! Data parallelism over several devices: one model replica per device, the work of each on its
-//! own thread (the first on the calling one), gradients gathered onto the first device, the
-//! replicas refreshed from the model the optimizer updated. What each replica computes, and how
-//! the gradients are summed, is [`crate::step::train_step`]'s.
-//!
-//! Burn 0.22's collectives (`burn::tensor::distributed::all_reduce`) exist only on its CubeCL
-//! backends, so the gather is a device-to-device copy rather than an all-reduce.
+//! own thread (the first on the calling one), gradients summed across the replicas (all-reduced
+//! or gathered onto the first device, [`GradientSum`] decides by backend), the replicas
+//! refreshed from the model the optimizer updated. What each replica computes is
+//! [`crate::step::train_step`]'s.
 
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use stpi_model::stpi::StPi;
 
+use crate::gradient_sum::GradientSum;
+
 pub struct Replicas {
     /// Autodiff devices, the first holding the model the optimizer updates.
     devices: Vec<Device>,
-    /// The first device without autodiff: where gradients (plain tensors) are gathered.
-    gather: Device,
+    sum: GradientSum,
+    /// Replica 0 as its backward passes need it, when that is not the optimizer's model itself.
+    lead: Option<StPi>,
     /// Copies of the model on `devices[1..]`.
     others: Vec<StPi>,
 }
@@ -24,8 +25,9 @@ impl Replicas {
     /// `devices` without autodiff, the first being the main one.
     pub fn new(devices: &[Device]) -> Self {
         Replicas {
-            gather: devices[0].clone(),
+            sum: GradientSum::for_devices(devices),
             devices: devices.iter().map(|d| d.clone().autodiff()).collect(),
+            lead: None,
             others: Vec::new(),
         }
     }
@@ -43,11 +45,26 @@ impl Replicas {
         &self.devices[r]
     }
 
+    /// Whether every replica must run every backward pass, a non-finite loss included: under
+    /// Burn's collective each one waits for all the others.
+    pub fn backward_is_collective(&self) -> bool {
+        self.sum.is_collective()
+    }
+
+    /// How the gradients are summed ([`GradientSum::describe`]).
+    pub fn summed(&self) -> &'static str {
+        self.sum.describe()
+    }
+
     /// Copies the model's current weights and trainability to every other replica.
     pub fn refresh(&mut self, model: &StPi) {
+        let sum = &self.sum;
+        self.lead = sum
+            .is_collective()
+            .then(|| sum.prepare(model.clone()));
         self.others = self.devices[1..]
             .iter()
-            .map(|d| model.clone().fork(d))
+            .map(|d| sum.prepare(model.clone().fork(d)))
             .collect();
     }
 
@@ -61,6 +78,7 @@ impl Replicas {
     ) -> Vec<R> {
         let mut inputs = inputs.into_iter();
         let first = inputs.next().expect("one input per replica");
+        let model = self.lead.as_ref().unwrap_or(model);
         if inputs.len() == 0 {
             return vec![work(model, first)];
         }
@@ -85,12 +103,9 @@ impl Replicas {
         })
     }
 
-    /// `replica`'s gradients on the first device, where they are summed.
-    pub fn gather(&self, grads: GradientsParams, replica: &StPi) -> GradientsParams {
-        if replica.devices().first() == Some(&self.gather) {
-            grads
-        } else {
-            grads.to_device(&self.gather, replica)
-        }
+    /// `replica`'s share of the step's gradient sum, on the first device
+    /// ([`GradientSum::share`]).
+    pub fn share(&self, grads: GradientsParams, replica: &StPi) -> Option<GradientsParams> {
+        self.sum.share(grads, replica)
     }
 }

@@ -70,7 +70,7 @@ impl std::fmt::Display for NonFinite {
 pub enum Part {
     /// VLM forward, readouts, both generators, losses read back.
     Objective,
-    /// Backward pass, gradients gathered onto the first device.
+    /// Backward pass, gradients gathered onto the first device or all-reduced.
     Backward,
     /// Gradients summed, global norm, clip factor, AdamW, replicas refreshed.
     Update,
@@ -113,18 +113,20 @@ pub fn train_step(
     // its loss scaled by 1/(R·A): R replicas with accumulation A compute exactly what one device
     // computes with R·A (tested bit for bit on CPU replicas).
     let (scale, weights) = (1.0 / (step.accumulation * width) as f64, step.weights);
-    // One micro-batch on one replica. A non-finite loss is not backpropagated: its step updates
-    // nothing.
+    // One micro-batch on one replica. A non-finite loss is not backpropagated (its step updates
+    // nothing) unless the replicas' backward passes all-reduce: there every replica joins each
+    // one, and the step drops the sum. The losses fail alike on every replica (config and
+    // shapes), so no replica is left alone in a collective.
     let micro_step = |replica: &StPi, (batch, draw): (ModelBatch, Draw)| {
         let breakdown = objective(replica, &batch, &weights, draw)?;
         let log = breakdown.to_log();
         watch.ended(Part::Objective);
-        if !log.total.is_finite() {
+        if !log.total.is_finite() && !replicas.backward_is_collective() {
             return Ok((log, None));
         }
-        let grads = replicas.gather(backward(breakdown.total, scale, replica), replica);
+        let grads = replicas.share(backward(breakdown.total, scale, replica), replica);
         watch.ended(Part::Backward);
-        Ok::<_, LossError>((log, Some(grads)))
+        Ok::<_, LossError>((log, grads))
     };
     let mut accumulator = GradientsAccumulator::new();
     let (mut losses, mut samples, mut nonfinite) = (LossSums::default(), 0, None);
@@ -142,9 +144,10 @@ pub fn train_step(
                 source,
             })?;
             losses.add(&log);
-            match grads {
-                Some(grads) => accumulator.accumulate(&model, grads),
-                None => nonfinite = Some(NonFinite::Loss(log)),
+            if !log.total.is_finite() {
+                nonfinite = Some(NonFinite::Loss(log));
+            } else if let Some(grads) = grads {
+                accumulator.accumulate(&model, grads);
             }
         }
     }

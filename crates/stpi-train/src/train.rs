@@ -64,6 +64,9 @@ pub enum Outcome {
 /// ([`crate::signals::listen`]).
 pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
     let mut replicas = Replicas::new(&options.devices);
+    if replicas.len() > 1 {
+        println!("{} replicas, gradients {}", replicas.len(), replicas.summed());
+    }
     let (mut run, mut model) = setup(options, replicas.device(0))?;
     let total = run.total_steps();
     if let Some(dir) = &run.resumed {
