@@ -7,14 +7,9 @@
 //! set, as `.ci/run` sets it after installing Mesa's software Vulkan driver (lavapipe):
 //! elsewhere the tests skip with a note.
 
-use std::path::Path;
-use std::process::Command;
-
-use stpi_train::metrics::{self, StepMetrics};
-
 mod support;
 
-use support::{root, text};
+use support::{max_difference, train_on as train};
 
 /// The largest difference allowed between a wgpu and a Flex value, relative to the Flex value
 /// (absolute below 1). Both runs compute in f32 from the same initial weights and draws; only
@@ -28,52 +23,6 @@ fn enabled() -> bool {
         eprintln!("skipped: set STPI_WGPU where a Vulkan driver (lavapipe will do) is installed");
     }
     on
-}
-
-/// `stpi-train --config <config> --run-dir <run> --device <device> …`
-fn train(config: &str, run: &Path, device: &str, extra: &[&str]) -> String {
-    let mut args = vec![
-        "--config",
-        config,
-        "--run-dir",
-        run.to_str().unwrap(),
-        "--device",
-        device,
-    ];
-    args.extend_from_slice(extra);
-    let out = Command::new(env!("CARGO_BIN_EXE_stpi-train"))
-        .args(&args)
-        .current_dir(root())
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{args:?} failed:\n{}", text(&out));
-    text(&out)
-}
-
-/// The largest difference between two runs' values, step by step, after checking that they
-/// logged the same steps with the same terms.
-fn max_difference(flex: &Path, wgpu: &Path) -> f64 {
-    let read = |run: &Path| metrics::read(&run.join("metrics.jsonl")).unwrap();
-    let (flex, wgpu) = (read(flex), read(wgpu));
-    assert_eq!(flex.len(), wgpu.len(), "steps logged");
-    let values = |m: &StepMetrics| {
-        let terms = [Some(m.loss), m.lm, m.spatial, m.temporal, m.flow];
-        let mut v: Vec<Option<f64>> = terms.iter().map(|t| t.map(f64::from)).collect();
-        v.push(Some(m.grad_norm));
-        v
-    };
-    let mut worst = 0f64;
-    for (f, w) in flex.iter().zip(&wgpu) {
-        assert_eq!((f.step, &f.phase, f.skipped), (w.step, &w.phase, w.skipped));
-        for (a, b) in values(f).into_iter().zip(values(w)) {
-            match (a, b) {
-                (Some(a), Some(b)) => worst = worst.max((a - b).abs() / a.abs().max(1.0)),
-                (None, None) => {}
-                _ => panic!("step {}: a term logged on one backend only", f.step),
-            }
-        }
-    }
-    worst
 }
 
 #[test]

@@ -2,7 +2,7 @@
 #![allow(dead_code, reason = "each test binary uses the helpers it needs")]
 
 use std::path::{Path, PathBuf};
-use std::process::Output;
+use std::process::{Command, Output};
 
 use stpi_train::metrics::{self, StepMetrics};
 
@@ -34,4 +34,51 @@ pub fn losses(metrics_file: &Path) -> Vec<StepMetrics> {
             ..m
         })
         .collect()
+}
+
+/// `stpi-train --config <config> --run-dir <run> --device <device> …`
+pub fn train_on(config: &str, run: &Path, device: &str, extra: &[&str]) -> String {
+    let mut args = vec![
+        "--config",
+        config,
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--device",
+        device,
+    ];
+    args.extend_from_slice(extra);
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-train"))
+        .args(&args)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{args:?} failed:\n{}", text(&out));
+    text(&out)
+}
+
+/// The largest difference between two runs' losses and gradient norms, step by step, relative
+/// to the first run's value (absolute below 1), after checking that they logged the same steps
+/// with the same terms.
+pub fn max_difference(a: &Path, b: &Path) -> f64 {
+    let read = |run: &Path| metrics::read(&run.join("metrics.jsonl")).unwrap();
+    let (a, b) = (read(a), read(b));
+    assert_eq!(a.len(), b.len(), "steps logged");
+    let values = |m: &StepMetrics| {
+        let terms = [Some(m.loss), m.lm, m.spatial, m.temporal, m.flow];
+        let mut v: Vec<Option<f64>> = terms.iter().map(|t| t.map(f64::from)).collect();
+        v.push(Some(m.grad_norm));
+        v
+    };
+    let mut worst = 0f64;
+    for (f, w) in a.iter().zip(&b) {
+        assert_eq!((f.step, &f.phase, f.skipped), (w.step, &w.phase, w.skipped));
+        for (a, b) in values(f).into_iter().zip(values(w)) {
+            match (a, b) {
+                (Some(a), Some(b)) => worst = worst.max((a - b).abs() / a.abs().max(1.0)),
+                (None, None) => {}
+                _ => panic!("step {}: a term logged by one run only", f.step),
+            }
+        }
+    }
+    worst
 }
