@@ -380,6 +380,7 @@ pub fn planned_peak(config: &StPiConfig, batch: usize) -> f64 {
         micro_batch: batch,
         accumulation: 1,
         replicas: 1,
+        all_reduce: false,
         precision: Precision::F32,
     };
     plan(config, &step).total()

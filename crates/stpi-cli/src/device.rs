@@ -80,6 +80,13 @@ impl DeviceList {
     pub fn devices(&self) -> Result<Vec<Device>, String> {
         self.0.iter().map(DeviceChoice::device).collect()
     }
+
+    /// Whether replicas on these devices all-reduce their gradients rather than gather them
+    /// (`stpi_train::gradient_sum`): several CUDA devices, NCCL assumed. Told from the names
+    /// alone, for a dry run that opens no device; training asks the devices themselves.
+    pub fn all_reduces(&self) -> bool {
+        self.0.len() > 1 && self.0.iter().all(|d| matches!(d, DeviceChoice::Cuda(_)))
+    }
 }
 
 #[cfg(test)]
@@ -106,5 +113,9 @@ mod tests {
         assert!("cuda:0,cuda:0".parse::<DeviceList>().is_err());
         // Several CPU replicas share the CPU: only useful to test the data-parallel path.
         assert_eq!("flex,flex".parse::<DeviceList>().unwrap().0.len(), 2);
+        assert!(list.all_reduces());
+        for gathers in ["cuda:0", "flex,flex", "cuda:0,wgpu"] {
+            assert!(!gathers.parse::<DeviceList>().unwrap().all_reduces(), "{gathers}");
+        }
     }
 }

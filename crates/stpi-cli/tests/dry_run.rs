@@ -337,14 +337,18 @@ fn device_memory_gives_a_verdict_and_the_micro_batch_that_fits() {
     ] {
         assert!(text.contains(line), "{line}\n{text}");
     }
-    // Eight devices share the 32 samples; the first also gathers eight gradient sets.
+    // Eight devices share the 32 samples; CUDA replicas all-reduce, so each holds one gradient
+    // set, where Flex replicas gather eight on the first device.
     let eight = "cuda:0,cuda:1,cuda:2,cuda:3,cuda:4,cuda:5,cuda:6,cuda:7";
     let (ok, text) = train(&[&paper[..], &["96GB", "--device", eight]].concat());
     assert!(
-        ok && text.contains("f32, 8 set(s) alive at once")
+        ok && text.contains("f32, 1 set(s) alive at once")
             && text.contains("on 8 device(s): micro-batch 4 × accumulation 1"),
         "{text}"
     );
+    let flex = "flex,flex,flex,flex,flex,flex,flex,flex";
+    let (ok, text) = train(&[&paper[..], &["96GB", "--device", flex]].concat());
+    assert!(ok && text.contains("f32, 8 set(s) alive at once"), "{text}");
     // The smoke config fits anywhere.
     let (ok, text) = train(&[
         "--config",

@@ -74,18 +74,23 @@ pub struct PlanStep<'a> {
     pub accumulation: usize,
     /// Data-parallel devices.
     pub replicas: usize,
+    /// Whether the replicas all-reduce their gradients in place (CUDA, through Burn's
+    /// collective: [`crate::gradient_sum`]) rather than gather them on the first device.
+    pub all_reduce: bool,
     pub precision: Precision,
 }
 
-/// Bytes at the step's peak on the first device (the one holding the optimizer and receiving
-/// every replica's gradients; the others hold no moments and one gradient set).
+/// Bytes at the step's peak on the first device (the one holding the optimizer and, unless they
+/// all-reduce, receiving every replica's gradients; the others hold no moments and one gradient
+/// set).
 #[derive(Clone, Debug, PartialEq)]
 pub struct MemoryPlan {
     pub trainable_params: usize,
     pub frozen_params: usize,
     pub weights: f64,
-    /// Gradient sets alive at once: one per replica (all are gathered on the first device
-    /// before they are summed), plus the accumulator's when micro-batches accumulate.
+    /// Gradient sets alive at once: one per replica where all are gathered on the first device
+    /// before they are summed, one where they are all-reduced, plus the accumulator's when
+    /// micro-batches accumulate.
     pub gradient_sets: usize,
     pub gradients: f64,
     /// AdamW: two f32 moments per trainable parameter.
@@ -123,7 +128,8 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
         }
     }
     let f32 = Dtype::F32.bytes();
-    let gradient_sets = step.replicas.max(1) + usize::from(step.accumulation > 1);
+    let held = if step.all_reduce { 1 } else { step.replicas.max(1) };
+    let gradient_sets = held + usize::from(step.accumulation > 1);
     let kept = kept(config, step);
     let b = step.micro_batch as f64;
     let compute = step.precision.compute.bytes();
@@ -497,6 +503,7 @@ mod tests {
             micro_batch,
             accumulation: 1,
             replicas: 1,
+            all_reduce: false,
             precision: Precision::F32,
         }
     }
@@ -590,6 +597,9 @@ mod tests {
         // Each device holds its own micro-batch only.
         let one = plan(&config, &step(&[Group::Fusion], SPATIAL_ONLY, 2));
         assert_eq!(p.activations, one.activations);
+        // All-reduced in place, each device holds its own set and the accumulator's.
+        s.all_reduce = true;
+        assert_eq!(plan(&config, &s).gradient_sets, 2);
     }
 
     #[test]

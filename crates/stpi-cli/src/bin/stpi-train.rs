@@ -190,6 +190,7 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
 fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
+    let all_reduce = cli.device.all_reduces();
     let steps: Vec<PlanStep> = phases
         .iter()
         .map(|phase| PlanStep {
@@ -199,12 +200,18 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             micro_batch: c.data.batch_size,
             accumulation: c.optim.accumulation,
             replicas,
+            all_reduce,
             precision: Precision::F32,
         })
         .collect();
+    let sum = if all_reduce {
+        "the replicas all-reduce their gradients (NCCL assumed)"
+    } else {
+        "it gathers every replica's gradients"
+    };
     println!(
         "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), f32 \
-         (with several, the first holds the optimizer and gathers every replica's gradients)",
+         (with several, the first holds the optimizer and {sum})",
         c.data.batch_size, c.optim.accumulation
     );
     let mut largest = (0.0, String::new());
