@@ -115,7 +115,10 @@ mod tests {
         assert_eq!("flex,flex".parse::<DeviceList>().unwrap().0.len(), 2);
         assert!(list.all_reduces());
         for gathers in ["cuda:0", "flex,flex", "cuda:0,wgpu"] {
-            assert!(!gathers.parse::<DeviceList>().unwrap().all_reduces(), "{gathers}");
+            assert!(
+                !gathers.parse::<DeviceList>().unwrap().all_reduces(),
+                "{gathers}"
+            );
         }
     }
 }

@@ -128,7 +128,11 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
         }
     }
     let f32 = Dtype::F32.bytes();
-    let held = if step.all_reduce { 1 } else { step.replicas.max(1) };
+    let held = if step.all_reduce {
+        1
+    } else {
+        step.replicas.max(1)
+    };
     let gradient_sets = held + usize::from(step.accumulation > 1);
     let kept = kept(config, step);
     let b = step.micro_batch as f64;

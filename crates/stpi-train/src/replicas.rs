@@ -59,9 +59,7 @@ impl Replicas {
     /// Copies the model's current weights and trainability to every other replica.
     pub fn refresh(&mut self, model: &StPi) {
         let sum = &self.sum;
-        self.lead = sum
-            .is_collective()
-            .then(|| sum.prepare(model.clone()));
+        self.lead = sum.is_collective().then(|| sum.prepare(model.clone()));
         self.others = self.devices[1..]
             .iter()
             .map(|d| sum.prepare(model.clone().fork(d)))

@@ -65,7 +65,11 @@ pub enum Outcome {
 pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
     let mut replicas = Replicas::new(&options.devices);
     if replicas.len() > 1 {
-        println!("{} replicas, gradients {}", replicas.len(), replicas.summed());
+        println!(
+            "{} replicas, gradients {}",
+            replicas.len(),
+            replicas.summed()
+        );
     }
     let (mut run, mut model) = setup(options, replicas.device(0))?;
     let total = run.total_steps();
