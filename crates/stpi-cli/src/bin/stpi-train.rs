@@ -185,12 +185,20 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
     Ok(())
 }
 
+/// How the plan's replicas sum their gradients, as its header says.
+fn gradient_sum(all_reduce: bool) -> &'static str {
+    if all_reduce {
+        "the replicas all-reduce their gradients (NCCL assumed)"
+    } else {
+        "it gathers every replica's gradients"
+    }
+}
+
 /// The memory plan of every phase on each of `--device`'s devices, and with `--device-memory`
 /// the verdict: the largest phase decides.
 fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[Phase]) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
-    let all_reduce = cli.device.all_reduces();
     let steps: Vec<PlanStep> = phases
         .iter()
         .map(|phase| PlanStep {
@@ -200,15 +208,11 @@ fn memory_plan(cli: &Cli, loaded: &LoadedConfig, model: &StPiConfig, phases: &[P
             micro_batch: c.data.batch_size,
             accumulation: c.optim.accumulation,
             replicas,
-            all_reduce,
+            all_reduce: cli.device.all_reduces(),
             precision: Precision::F32,
         })
         .collect();
-    let sum = if all_reduce {
-        "the replicas all-reduce their gradients (NCCL assumed)"
-    } else {
-        "it gathers every replica's gradients"
-    };
+    let sum = gradient_sum(cli.device.all_reduces());
     println!(
         "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), f32 \
          (with several, the first holds the optimizer and {sum})",
