@@ -402,6 +402,7 @@ pub fn planned_peak(
         micro_batch: batch,
         accumulation: 1,
         replicas: 1,
+        all_reduce: false,
         precision,
         checkpointing,
     };

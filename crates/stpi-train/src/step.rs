@@ -71,7 +71,7 @@ impl std::fmt::Display for NonFinite {
 pub enum Part {
     /// VLM forward, readouts, both generators, losses read back.
     Objective,
-    /// Backward pass, gradients gathered onto the first device.
+    /// Backward pass, gradients gathered onto the first device or all-reduced.
     Backward,
     /// Gradients summed, global norm, clip factor, AdamW, replicas refreshed.
     Update,
@@ -114,8 +114,10 @@ pub fn train_step(
     // its loss scaled by 1/(R·A): R replicas with accumulation A compute exactly what one device
     // computes with R·A (tested bit for bit on CPU replicas).
     let (scale, weights) = (1.0 / (step.accumulation * width) as f64, step.weights);
-    // One micro-batch on one replica. A non-finite loss is not backpropagated: its step updates
-    // nothing.
+    // One micro-batch on one replica. A non-finite loss is not backpropagated (its step updates
+    // nothing) unless the replicas' backward passes all-reduce: there every replica joins each
+    // one, and the step drops the sum. The losses fail alike on every replica (config and
+    // shapes), so no replica is left alone in a collective.
     let layers = replicas.checkpointing() == Checkpointing::Layers;
     let micro_step = |replica: &StPi, (batch, draw): (ModelBatch, Draw)| {
         let run = || objective(replica, &batch, &weights, draw);
@@ -127,13 +129,15 @@ pub fn train_step(
         };
         let log = breakdown.to_log();
         watch.ended(Part::Objective);
-        if !log.total.is_finite() {
+        if !log.total.is_finite() && !replicas.backward_is_collective() {
             return Ok((log, None));
         }
-        let grads = backward(breakdown.total, scale, replica, recording);
-        let grads = replicas.gather(grads, replica);
+        let grads = replicas.share(
+            backward(breakdown.total, scale, replica, recording),
+            replica,
+        );
         watch.ended(Part::Backward);
-        Ok::<_, LossError>((log, Some(grads)))
+        Ok::<_, LossError>((log, grads))
     };
     let mut accumulator = GradientsAccumulator::new();
     let (mut losses, mut samples, mut nonfinite) = (LossSums::default(), 0, None);
@@ -151,9 +155,10 @@ pub fn train_step(
                 source,
             })?;
             losses.add(&log);
-            match grads {
-                Some(grads) => accumulator.accumulate(&model, grads),
-                None => nonfinite = Some(NonFinite::Loss(log)),
+            if !log.total.is_finite() {
+                nonfinite = Some(NonFinite::Loss(log));
+            } else if let Some(grads) = grads {
+                accumulator.accumulate(&model, grads);
             }
         }
     }

@@ -67,6 +67,13 @@ pub enum Outcome {
 /// ([`crate::signals::listen`]).
 pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, TrainError> {
     let (mut run, mut model, mut replicas) = setup(options)?;
+    if replicas.len() > 1 {
+        println!(
+            "{} replicas, gradients {}",
+            replicas.len(),
+            replicas.summed()
+        );
+    }
     let total = run.total_steps();
     if let Some(dir) = &run.resumed {
         println!("resuming {} at step {} of {total}", dir.display(), run.step);

@@ -198,6 +198,15 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
     Ok(())
 }
 
+/// How the plan's replicas sum their gradients, as its header says.
+fn gradient_sum(all_reduce: bool) -> &'static str {
+    if all_reduce {
+        "the replicas all-reduce their gradients (NCCL assumed)"
+    } else {
+        "it gathers every replica's gradients"
+    }
+}
+
 /// The memory plan of every phase on each of `--device`'s devices, and with `--device-memory`
 /// the verdict: the largest phase decides.
 fn memory_plan(
@@ -218,15 +227,17 @@ fn memory_plan(
             micro_batch: c.data.batch_size,
             accumulation: c.optim.accumulation,
             replicas,
+            all_reduce: cli.device.all_reduces(),
             precision,
             checkpointing: c.memory.checkpointing,
         })
         .collect();
     let (frozen, compute) = (precision.frozen.name(), precision.compute.name());
+    let sum = gradient_sum(cli.device.all_reduces());
     println!(
         "# memory plan per device: micro-batch {}, accumulation {}, {replicas} device(s), frozen \
          groups {frozen}, compute {compute} (with several, the first holds the optimizer and \
-         gathers every replica's gradients)",
+         {sum})",
         c.data.batch_size, c.optim.accumulation
     );
     let mut largest = (0.0, String::new());
