@@ -22,7 +22,8 @@ pub struct PolicyArgs {
     /// datasets) are resolved against it (default: the current folder).
     #[arg(long, value_name = "DIR")]
     pub root: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
+    /// flex (CPU), cuda:N (build with --features cuda), wgpu (--features wgpu), tch or tch:cuda:N
+    /// (--features tch).
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
 }

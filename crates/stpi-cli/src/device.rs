@@ -5,12 +5,15 @@ use std::str::FromStr;
 
 use burn::tensor::Device;
 
-/// A device as the user names it: `flex` (CPU, default), `cuda:N`, `wgpu`.
+/// A device as the user names it: `flex` (CPU, default), `cuda:N`, `wgpu`, and LibTorch's
+/// CPU (`tch`) or CUDA device N (`tch:cuda:N`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum DeviceChoice {
     Flex,
     Cuda(usize),
     Wgpu,
+    TchCpu,
+    TchCuda(usize),
 }
 
 impl FromStr for DeviceChoice {
@@ -21,12 +24,20 @@ impl FromStr for DeviceChoice {
             "flex" | "cpu" => Ok(Self::Flex),
             "wgpu" => Ok(Self::Wgpu),
             "cuda" => Ok(Self::Cuda(0)),
-            _ => match s.strip_prefix("cuda:").map(str::parse) {
-                Some(Ok(index)) => Ok(Self::Cuda(index)),
-                _ => Err(format!(
-                    "unknown device `{s}`; expected flex, cuda:N or wgpu"
-                )),
-            },
+            "tch" | "tch:cpu" => Ok(Self::TchCpu),
+            "tch:cuda" => Ok(Self::TchCuda(0)),
+            _ => {
+                let index = |prefix| s.strip_prefix(prefix).and_then(|n: &str| n.parse().ok());
+                if let Some(index) = index("tch:cuda:") {
+                    Ok(Self::TchCuda(index))
+                } else if let Some(index) = index("cuda:") {
+                    Ok(Self::Cuda(index))
+                } else {
+                    Err(format!(
+                        "unknown device `{s}`; expected flex, cuda:N, wgpu, tch or tch:cuda:N"
+                    ))
+                }
+            }
         }
     }
 }
@@ -48,6 +59,17 @@ impl DeviceChoice {
             Self::Wgpu => {
                 Err("this binary was built without wgpu; rebuild with `--features wgpu`".into())
             }
+            #[cfg(feature = "tch")]
+            #[expect(deprecated, reason = "burn-tch is deprecated upstream; opt-in here")]
+            Self::TchCpu => Ok(Device::libtorch()),
+            #[cfg(feature = "tch")]
+            #[expect(deprecated, reason = "burn-tch is deprecated upstream; opt-in here")]
+            Self::TchCuda(index) => Ok(Device::libtorch_cuda(*index)),
+            #[cfg(not(feature = "tch"))]
+            Self::TchCpu | Self::TchCuda(_) => Err(
+                "this binary was built without LibTorch; rebuild with `--features tch` (README)"
+                    .into(),
+            ),
         }
     }
 }
@@ -91,6 +113,9 @@ mod tests {
         assert_eq!("flex".parse(), Ok(DeviceChoice::Flex));
         assert_eq!("cuda:3".parse(), Ok(DeviceChoice::Cuda(3)));
         assert_eq!("wgpu".parse(), Ok(DeviceChoice::Wgpu));
+        assert_eq!("tch".parse(), Ok(DeviceChoice::TchCpu));
+        assert_eq!("tch:cuda:1".parse(), Ok(DeviceChoice::TchCuda(1)));
+        assert!("tch:cuda:x".parse::<DeviceChoice>().is_err());
         assert!(
             "cuda:x"
                 .parse::<DeviceChoice>()

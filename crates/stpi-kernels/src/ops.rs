@@ -221,7 +221,11 @@ mod tests {
     }
 
     /// The model on a GPU runs Burn's own ops (the devices are lazy: nothing is opened).
-    #[cfg(any(feature = "wgpu", feature = "cuda"))]
+    #[cfg(any(feature = "wgpu", feature = "cuda", feature = "tch"))]
+    #[cfg_attr(
+        feature = "tch",
+        expect(deprecated, reason = "burn-tch is deprecated upstream")
+    )]
     #[test]
     fn no_other_backend_reaches_the_kernels() {
         let devices = [
@@ -229,6 +233,11 @@ mod tests {
             Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
             #[cfg(feature = "cuda")]
             Device::cuda(0),
+            // LibTorch's CPU is a CPU too, but not Flex's: its tensors cannot reach the kernels.
+            #[cfg(feature = "tch")]
+            Device::libtorch(),
+            #[cfg(feature = "tch")]
+            Device::libtorch_cuda(0),
         ];
         for device in devices {
             assert!(!kernels_apply(device.clone(), DType::F32), "{device:?}");

@@ -20,9 +20,19 @@ use stpi_model::siglip::SiglipConfig;
 const TOLERANCE: f32 = 1e-4;
 
 fn fixture_files() -> Vec<PathBuf> {
-    let mut dirs = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/parity")];
-    if let Some(extra) = std::env::var_os("STPI_PARITY_DIR") {
-        dirs.push(PathBuf::from(extra));
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/parity");
+    let extra = std::env::var_os("STPI_PARITY_DIR").map(PathBuf::from);
+    // This binary carried to another machine (`scripts/gpu_check.sh`) finds no checkout where
+    // it was built: STPI_PARITY_DIR then names the committed fixtures, which are read once.
+    let mut dirs = Vec::new();
+    if committed.is_dir() || extra.is_none() {
+        dirs.push(committed);
+    }
+    if let Some(extra) = extra {
+        let canonical = |d: &Path| d.canonicalize().ok();
+        if !dirs.iter().any(|d| canonical(d) == canonical(&extra)) {
+            dirs.push(extra);
+        }
     }
     let mut files = Vec::new();
     for dir in dirs {

@@ -32,7 +32,7 @@ use stpi_train::trained::Trained;
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
-    /// Device to run on: flex (CPU), cuda:N (build with --features cuda) or wgpu.
+    /// Device to run on: flex (CPU), cuda:N (build with --features cuda), wgpu or tch[:cuda:N].
     #[arg(long, default_value = "flex", global = true)]
     device: DeviceChoice,
     /// Run Burn's composed ops instead of stpi's fused CPU kernels (matmul, GELU/GeGLU, RMS

@@ -58,7 +58,7 @@ enum Command {
         /// Run one forward pass on random inputs and print output shapes and time.
         #[arg(long)]
         forward: bool,
-        /// Device: flex (CPU), cuda:N or wgpu.
+        /// Device: flex (CPU), cuda:N, wgpu, tch or tch:cuda:N.
         #[arg(long, default_value = "flex")]
         device: DeviceChoice,
     },

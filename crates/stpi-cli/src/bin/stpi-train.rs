@@ -61,9 +61,9 @@ struct Cli {
     /// checkpoint folder. LoRA adapters in it are merged into the base weights.
     #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
     init_from: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu). Several,
-    /// comma-separated (cuda:0,cuda:1), train data-parallel: each optimizer step takes one
-    /// micro-batch per device per accumulation step.
+    /// flex (CPU), cuda:N (build with --features cuda), wgpu (--features wgpu), tch or
+    /// tch:cuda:N (--features tch). Several, comma-separated (cuda:0,cuda:1), train
+    /// data-parallel: each optimizer step takes one micro-batch per device per accumulation step.
     #[arg(long, default_value = "flex")]
     device: DeviceList,
     /// Skip a batch whose loss or gradient is NaN/inf (counted and logged) instead of stopping,

@@ -6,6 +6,8 @@ use std::process::Output;
 
 use stpi_train::metrics::{self, StepMetrics};
 
+pub mod against_flex;
+
 /// The repository root: configs, datasets and fixtures are named relative to it.
 pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
