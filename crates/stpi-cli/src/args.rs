@@ -23,7 +23,8 @@ pub struct PolicyArgs {
     /// datasets) are resolved against it (default: the current folder).
     #[arg(long, value_name = "DIR")]
     pub root: Option<PathBuf>,
-    /// flex (CPU), cuda:N (build with --features cuda) or wgpu (--features wgpu).
+    /// flex (CPU), cuda:N (build with --features cuda), wgpu (--features wgpu), tch or tch:cuda:N
+    /// (--features tch).
     #[arg(long, default_value = "flex")]
     pub device: DeviceChoice,
     /// Store every weight and run activations in f32 or bf16 (default: the run's
