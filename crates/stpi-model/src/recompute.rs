@@ -155,7 +155,8 @@ struct Segment {
 enum Event {
     /// `original` (taped glue) stands behind leaf `leaf` from here on.
     Cut {
-        original: Value,
+        /// Boxed: a segment is a few words, a value a whole tensor handle.
+        original: Box<Value>,
         leaf: usize,
     },
     Segment(Segment),
@@ -217,7 +218,7 @@ pub fn cut(value: Value) -> Value {
     let leaf = value.clone().leaf();
     let index = push_leaf(leaf.clone());
     push_event(Event::Cut {
-        original: value,
+        original: Box::new(value),
         leaf: index,
     });
     leaf
@@ -291,7 +292,7 @@ impl Recording {
             match event {
                 Event::Cut { original, leaf } => {
                     if let Some(grad) = self.leaves[leaf].1.take() {
-                        owed.push((original, grad));
+                        owed.push((*original, grad));
                     }
                 }
                 Event::Segment(segment) => {

@@ -249,9 +249,23 @@ fn memory_plan(
             largest = (planned.total(), phase.recipe.to_string());
         }
     }
-    let Some(capacity) = cli.device_memory else {
-        return;
-    };
+    if let Some(capacity) = cli.device_memory {
+        verdict(loaded, model, &steps, largest, capacity);
+    }
+}
+
+/// Whether the largest phase (`largest`: its peak and recipe) fits `capacity` bytes per
+/// device, the largest micro-batch that does, and the micro-batch × accumulation that reaches
+/// the configured batch.
+fn verdict(
+    loaded: &LoadedConfig,
+    model: &StPiConfig,
+    steps: &[PlanStep],
+    largest: (f64, String),
+    capacity: f64,
+) {
+    let c = &loaded.config;
+    let replicas = steps.first().map_or(1, |s| s.replicas);
     let (needed, recipe) = largest;
     let verdict = if needed <= capacity {
         format!("fits, {} to spare", gib(capacity - needed))
@@ -264,7 +278,7 @@ fn memory_plan(
         gib(needed),
         c.data.batch_size
     );
-    match largest_micro_batch(model, &steps, capacity) {
+    match largest_micro_batch(model, steps, capacity) {
         Some(b) => println!("# largest micro-batch that fits: {b}"),
         None => println!("# not even a micro-batch of 1 fits"),
     }
@@ -274,7 +288,7 @@ fn memory_plan(
          on {replicas} device(s)",
         c.data.batch_size, c.optim.accumulation
     );
-    match split(model, &steps, samples, capacity) {
+    match split(model, steps, samples, capacity) {
         Some(s) => {
             let needs = steps
                 .iter()
