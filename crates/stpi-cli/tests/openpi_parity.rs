@@ -82,21 +82,21 @@ impl Reference {
     }
 }
 
-fn model(layout_dir: &str) -> Pi05 {
+fn imported(dir: &Path) -> Imported {
     let device = Device::default();
     let config = fixtures().join("stpi_model.json");
-    let (model, report) = import(
-        Layout::Pi05,
-        &fixtures().join(layout_dir),
-        Some(&config),
-        &device,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let (model, report) =
+        import(Layout::Pi05, dir, Some(&config), &device).unwrap_or_else(|e| panic!("{e}"));
+    let layout_dir = dir.display();
     println!("{layout_dir}: {report}");
     report
         .strict()
         .unwrap_or_else(|e| panic!("{layout_dir}: {e}"));
-    let Imported::Pi05(model) = model else {
+    model
+}
+
+fn model(dir: &Path) -> Pi05 {
+    let Imported::Pi05(model) = imported(dir) else {
         panic!("not a π0.5")
     };
     *model
@@ -112,9 +112,10 @@ fn times(reference: &Reference, key: &str) -> Vec<f32> {
 }
 
 /// Every output of one layout, each within [`TOLERANCE`] of openpi.
-fn matches_openpi(layout_dir: &str) {
+fn matches_openpi(dir: &Path) {
     let reference = Reference::open();
-    let model = model(layout_dir);
+    let model = model(dir);
+    let layout_dir = dir.file_name().unwrap_or_default().to_string_lossy();
     let prefix: Pi05Prefix = model.embed_prefix(&reference.observation());
 
     let velocity = model.velocity(&prefix, reference.float("x_t"), &times(&reference, "time"));
@@ -178,10 +179,24 @@ fn time_embedding_matches_openpis_posemb_sincos() {
 
 #[test]
 fn openpi_pytorch_layout_matches_openpis_jax_model() {
-    matches_openpi("openpi_pytorch");
+    matches_openpi(&fixtures().join("openpi_pytorch"));
 }
 
 #[test]
 fn lerobot_pi05_layout_matches_openpis_jax_model() {
-    matches_openpi("lerobot_pi05");
+    matches_openpi(&fixtures().join("lerobot_pi05"));
+}
+
+/// Issue 18.4: what `stpi-convert export --layout pi05` writes gives openpi's outputs again.
+#[test]
+fn the_exported_pi05_layout_matches_openpis_jax_model() {
+    let dir = std::env::temp_dir()
+        .join(format!("stpi-openpi-export-{}", std::process::id()))
+        .join("exported_pi05");
+    std::fs::create_dir_all(&dir).unwrap();
+    imported(&fixtures().join("openpi_pytorch"))
+        .publish(Layout::Pi05, &dir.join("model.safetensors"))
+        .unwrap();
+    matches_openpi(&dir);
+    std::fs::remove_dir_all(dir.parent().unwrap()).unwrap();
 }
