@@ -188,15 +188,21 @@ fn lerobot_pi05_layout_matches_openpis_jax_model() {
 }
 
 /// Issue 18.4: what `stpi-convert export --layout pi05` writes gives openpi's outputs again.
+/// With `STPI_KEEP_EXPORT=<dir>` the file stays there, for `scripts/check_openpi_export.py` to
+/// run it through openpi's own JAX model.
 #[test]
 fn the_exported_pi05_layout_matches_openpis_jax_model() {
-    let dir = std::env::temp_dir()
-        .join(format!("stpi-openpi-export-{}", std::process::id()))
-        .join("exported_pi05");
+    let keep = std::env::var_os("STPI_KEEP_EXPORT").map(PathBuf::from);
+    let scratch = std::env::temp_dir().join(format!("stpi-openpi-export-{}", std::process::id()));
+    let dir = keep
+        .clone()
+        .unwrap_or_else(|| scratch.join("exported_pi05"));
     std::fs::create_dir_all(&dir).unwrap();
     imported(&fixtures().join("openpi_pytorch"))
         .publish(Layout::Pi05, &dir.join("model.safetensors"))
         .unwrap();
     matches_openpi(&dir);
-    std::fs::remove_dir_all(dir.parent().unwrap()).unwrap();
+    if keep.is_none() {
+        std::fs::remove_dir_all(scratch).unwrap();
+    }
 }

@@ -423,6 +423,9 @@ fn a_resumed_run_matches_an_uninterrupted_one() {
         losses(&straight.join("metrics.jsonl")),
         losses(&split.join("metrics.jsonl"))
     );
+    // Every file of the checkpoint, the statistics the resumed run read included.
+    let sums = |d: &Path| std::fs::read_to_string(d.join(checkpoint::SUMS)).unwrap();
+    assert_eq!(sums(&a), sums(&b));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

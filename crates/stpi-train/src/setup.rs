@@ -131,12 +131,21 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
     let precision = config.precision.resolve(options.default_precision);
     let model = precision::apply(model, &frozen_throughout(&phases), precision);
 
-    let norm_stats = match &resumed {
-        Some((dir, _)) => parse_norm_stats(
-            &dir.join(checkpoint::NORM_STATS),
-            &checkpoint::read_text(dir, checkpoint::NORM_STATS)?,
-        )?,
-        None => compute_norm_stats(config)?,
+    // A resumed run saves the statistics it read byte for byte: written again from the parsed
+    // values, the file differed from the uninterrupted run's.
+    let (norm_stats, norm_stats_json) = match &resumed {
+        Some((dir, _)) => {
+            let text = checkpoint::read_text(dir, checkpoint::NORM_STATS)?;
+            (
+                parse_norm_stats(&dir.join(checkpoint::NORM_STATS), &text)?,
+                text,
+            )
+        }
+        None => {
+            let stats = compute_norm_stats(config)?;
+            let text = serde_json::to_string_pretty(&stats).expect("plain data serialises");
+            (stats, text)
+        }
     };
     let builder = batch_builder(&loaded, &phases, &model_config, &norm_stats)?;
 
@@ -154,7 +163,7 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
         run_folder::claim_for_resume(&run_dir, dir, state.step)?;
     }
     let setup = Setup {
-        norm_stats_json: serde_json::to_string_pretty(&norm_stats).expect("plain data serialises"),
+        norm_stats_json,
         stage,
         phases,
         model_config,
