@@ -1,6 +1,7 @@
 //! `stpi-convert`: import a published checkpoint into our modules, report every key, optionally
 //! write it back under our module paths and run a forward pass as a smoke check.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -11,7 +12,7 @@ use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::{Dinov2, Dinov2Config};
 use stpi_model::gemma::{Gemma, GemmaConfig};
 use stpi_model::import::publish::{PublishReport, save_published};
-use stpi_model::import::{Checkpoint, ImportReport, Layout, import_into, save_safetensors};
+use stpi_model::import::{Checkpoint, ImportReport, Layout, import_into};
 use stpi_model::mixture::{ExpertTokens, joint_forward};
 use stpi_model::paligemma::{PaliGemma, PaliGemmaConfig};
 use stpi_model::pi05::{Pi05, Pi05Config};
@@ -228,26 +229,31 @@ impl Imported {
             ]
             .into(),
         );
-        match self {
-            Imported::PaliGemma(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
-            Imported::Pi05(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
-            Imported::Dinov2(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
-            Imported::Gemma(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
-            Imported::Siglip(m) => save_safetensors(m.as_ref(), path, scope(layout), metadata),
-        }
+        self.write(Layout::Native, scope(layout), path, metadata)
+            .map(|_| ())
     }
 
     /// Writes the weights under `layout`'s published names (`layout` is the one imported from,
     /// or one whose parameters the model holds).
     pub fn publish(&self, layout: Layout, path: &Path) -> Result<PublishReport, ModelError> {
         let metadata = Some([("format".to_string(), "pt".to_string())].into());
-        let scope = scope(layout);
+        self.write(layout, scope(layout), path, metadata)
+    }
+
+    /// The parameters under `scope`, written with `names`' keys (`native`: the paths themselves).
+    fn write(
+        &self,
+        names: Layout,
+        scope: &str,
+        path: &Path,
+        metadata: Option<HashMap<String, String>>,
+    ) -> Result<PublishReport, ModelError> {
         match self {
-            Imported::PaliGemma(m) => save_published(m.as_ref(), layout, scope, path, metadata),
-            Imported::Pi05(m) => save_published(m.as_ref(), layout, scope, path, metadata),
-            Imported::Dinov2(m) => save_published(m.as_ref(), layout, scope, path, metadata),
-            Imported::Gemma(m) => save_published(m.as_ref(), layout, scope, path, metadata),
-            Imported::Siglip(m) => save_published(m.as_ref(), layout, scope, path, metadata),
+            Imported::PaliGemma(m) => save_published(m.as_ref(), names, scope, path, metadata),
+            Imported::Pi05(m) => save_published(m.as_ref(), names, scope, path, metadata),
+            Imported::Dinov2(m) => save_published(m.as_ref(), names, scope, path, metadata),
+            Imported::Gemma(m) => save_published(m.as_ref(), names, scope, path, metadata),
+            Imported::Siglip(m) => save_published(m.as_ref(), names, scope, path, metadata),
         }
     }
 
