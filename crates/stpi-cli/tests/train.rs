@@ -375,11 +375,20 @@ fn data_parallel_replicas_equal_gradient_accumulation() {
     .unwrap();
     let (one, two) = (dir.join("one"), dir.join("two"));
     train(accumulate.to_str().unwrap(), &one, &[]);
-    train(
+    // One pool thread, which replica 0 holds while it waits for replica 1's kernels: it must
+    // lend itself to the pool while it waits, or the run never ends.
+    let out = command(&[
+        "--config",
         "configs/smoke/stage3.toml",
-        &two,
-        &["--device", "flex,flex"],
-    );
+        "--run-dir",
+        two.to_str().unwrap(),
+        "--device",
+        "flex,flex",
+    ])
+    .env("RAYON_NUM_THREADS", "1")
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "two replicas failed:\n{}", text(&out));
     let (a, b) = (final_checkpoint(&one), final_checkpoint(&two));
     assert!(
         tensors(&a) == tensors(&b),

@@ -26,4 +26,4 @@ pub use ops::{
     attention, conv2d, embedding, gelu_erf, gelu_glu, gelu_tanh, layer_norm, linear,
     masked_softmax, matmul, rms_normalize, rope, set_enabled, square_sum,
 };
-pub use pool::on_compute_pool;
+pub use pool::{lend_until, on_compute_pool};

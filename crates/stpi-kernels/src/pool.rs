@@ -58,11 +58,18 @@ impl Drop for Finished<'_> {
 fn help(home: Option<usize>, done: &AtomicBool) {
     // The thread running `work` can pop a helper off its own deque while it waits in a join;
     // that helper would hold the thread until `work` ends, which it then never would.
-    if rayon::current_thread_index() == home {
-        return;
+    if rayon::current_thread_index() != home {
+        lend_until(|| done.load(Ordering::Acquire));
     }
+}
+
+/// Blocks until `finished()`, running the pool's pending work meanwhile. A pool thread waiting
+/// for another thread whose kernels need the pool must wait this way: a plain wait would hold
+/// one of the pool's threads idle, and with a one-thread pool (`RAYON_NUM_THREADS=1`) never
+/// return.
+pub fn lend_until(finished: impl Fn() -> bool) {
     let mut idle_since = Instant::now();
-    while !done.load(Ordering::Acquire) {
+    while !finished() {
         if rayon::yield_now() == Some(rayon::Yield::Executed) {
             idle_since = Instant::now();
             continue;

@@ -96,7 +96,7 @@ impl Replicas {
             return vec![work(model, first)];
         }
         // Replica 0 runs on this thread, which may be one of the kernels' pool threads
-        // (`on_compute_pool`): waiting in `join` would leave that thread idle.
+        // (`on_compute_pool`), so it waits for the others lending itself to the pool.
         std::thread::scope(|scope| {
             let work = &work;
             let others: Vec<_> = self
@@ -107,11 +107,10 @@ impl Replicas {
                 .collect();
             let first = work(model, first);
             std::iter::once(first)
-                .chain(
-                    others
-                        .into_iter()
-                        .map(|h| h.join().expect("a replica thread panicked")),
-                )
+                .chain(others.into_iter().map(|h| {
+                    stpi_kernels::lend_until(|| h.is_finished());
+                    h.join().expect("a replica thread panicked")
+                }))
                 .collect()
         })
     }
