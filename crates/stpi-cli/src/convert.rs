@@ -6,16 +6,15 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Int, Tensor};
 use stpi_model::ModelError;
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::{Dinov2, Dinov2Config};
 use stpi_model::gemma::{Gemma, GemmaConfig};
 use stpi_model::import::publish::{PublishReport, save_published};
 use stpi_model::import::{Checkpoint, ImportReport, Layout, import_into};
-use stpi_model::mixture::{ExpertTokens, joint_forward};
 use stpi_model::paligemma::{PaliGemma, PaliGemmaConfig};
-use stpi_model::pi05::{Pi05, Pi05Config};
+use stpi_model::pi05::{Pi05, Pi05Config, Pi05Observation};
 use stpi_model::siglip::{Siglip, SiglipConfig};
 
 #[derive(Debug, thiserror::Error)]
@@ -300,61 +299,27 @@ impl Imported {
     }
 }
 
-/// π0.5's forward on one image and a noisy 4-step chunk: the VLM prefix and the action expert
-/// attending jointly, as at inference.
+/// π0.5's forward on one image, a 4-token prompt and a noisy 4-step chunk: the VLM prefix and
+/// the action expert attending jointly, as its loss runs them.
 fn pi05_forward(m: &Pi05, pixels: Tensor<4>, device: &Device) -> String {
-    let horizon = 4;
-    let image = m.vision_proj.forward(m.vision.forward(pixels));
-    let prefix_len = image.dims()[1];
+    let (horizon, text_len) = (4, 4);
+    let batch = pixels.dims()[0];
+    let prefix = m.embed_prefix(&Pi05Observation {
+        images: vec![pixels],
+        image_masks: vec![vec![true; batch]],
+        tokens: Tensor::<2, Int>::zeros([batch, text_len], device),
+        token_mask: vec![true; batch * text_len],
+    });
     let action_dim = m.action_io.action_in_proj.weight.dims()[0];
     let noisy = Tensor::<3>::random(
-        [1, horizon, action_dim],
+        [batch, horizon, action_dim],
         Distribution::Normal(0.0, 1.0),
         device,
     );
-    let suffix = m.action_io.action_in_proj.forward(noisy);
-    let cond = m.action_io.time_conditioning(&[0.5], device);
-    let seq = prefix_len + horizon;
-    let positions = |from: usize, len: usize| {
-        Tensor::<1, Int>::arange(from as i64..(from + len) as i64, device).unsqueeze::<2>()
-    };
-    let visible = prefix_lm_visibility(1, prefix_len, seq, device);
-    let out = joint_forward(
-        vec![
-            ExpertTokens {
-                decoder: &m.llm,
-                x: image,
-                positions: positions(0, prefix_len),
-                cond: None,
-            },
-            ExpertTokens {
-                decoder: &m.expert,
-                x: suffix,
-                positions: positions(prefix_len, horizon),
-                cond: Some(cond),
-            },
-        ],
-        visible,
-        None,
-    );
-    let velocity = m.action_io.action_out_proj.forward(out.hidden[1].clone());
+    let velocity = m.velocity(&prefix, noisy, &vec![0.5; batch]);
     format!(
-        "prefix hidden {:?}, action velocity {:?}, cached layers {}",
-        out.hidden[0].dims(),
-        velocity.dims(),
-        out.cache.layers.len()
+        "prefix {:?}, action velocity {:?}",
+        prefix.tokens.dims(),
+        velocity.dims()
     )
-}
-
-/// π0.5's attention pattern: prefix tokens see the whole prefix, suffix tokens see everything.
-/// Returns [batch, seq, seq].
-fn prefix_lm_visibility(
-    batch: usize,
-    prefix_len: usize,
-    seq: usize,
-    device: &Device,
-) -> Tensor<3, Bool> {
-    let row = |q: usize| (0..seq).map(move |k| q >= prefix_len || k < prefix_len);
-    let visible: Vec<bool> = (0..batch).flat_map(|_| (0..seq).flat_map(row)).collect();
-    Tensor::from_data(TensorData::new(visible, [batch, seq, seq]), device)
 }
