@@ -18,7 +18,7 @@
 //! time encoder, geometry adapter) have no reference and keep it too. RMSNorm scales start at
 //! zero (applied as `1 + w`) and adaRMS projections at zero, as in HF Gemma and openpi.
 
-use burn::module::{Initializer, Param};
+use burn::module::{Initializer, Param, ParamId};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, Linear};
 use burn::tensor::{Device, Distribution, Tensor};
@@ -65,27 +65,55 @@ pub fn normal_embedding(
     pad: Option<usize>,
     device: &Device,
 ) -> Embedding {
-    let mut table = Tensor::<2>::random([vocab, width], Distribution::Normal(0.0, std), device);
-    if let Some(pad) = pad.filter(|&pad| pad < vocab) {
-        table = table.slice_assign([pad..pad + 1, 0..width], Tensor::zeros([1, width], device));
-    }
-    Embedding {
-        weight: Param::from_tensor(table),
-    }
+    let weight = lazy([vocab, width], device, move |device| {
+        let table = Tensor::<2>::random([vocab, width], Distribution::Normal(0.0, std), device);
+        match pad.filter(|&pad| pad < vocab) {
+            Some(pad) => {
+                table.slice_assign([pad..pad + 1, 0..width], Tensor::zeros([1, width], device))
+            }
+            None => table,
+        }
+    });
+    Embedding { weight }
+}
+
+/// A parameter drawn by `draw` when first used, as Burn's own initialisers draw theirs: building
+/// a model whose weights a checkpoint or an import will fill, or only a memory plan, draws and
+/// allocates nothing (Gemma-2B's embedding alone is 2 GiB).
+fn lazy<const D: usize>(
+    shape: [usize; D],
+    device: &Device,
+    draw: impl FnOnce(&Device) -> Tensor<D> + Send + Sync + 'static,
+) -> Param<Tensor<D>> {
+    Param::uninitialized(
+        ParamId::new(),
+        move |device, require_grad| {
+            let tensor = device.memory_persistent_allocations(draw, |draw| draw(device));
+            if require_grad {
+                tensor.require_grad()
+            } else {
+                tensor
+            }
+        },
+        device.clone(),
+        true,
+        shape.into(),
+    )
 }
 
 /// A patch-embedding convolution (no padding, stride = kernel) whose weight is drawn by
 /// `weight` from its fan-in, with a zero bias.
 fn patch_conv(
     config: &Conv2dConfig,
-    weight: impl FnOnce([usize; 4], usize) -> Tensor<4>,
+    weight: impl FnOnce([usize; 4], usize, &Device) -> Tensor<4> + Send + Sync + 'static,
     device: &Device,
 ) -> Conv2d {
     let mut conv = config.init(device);
     let [channels_in, channels_out] = config.channels;
     let [kh, kw] = config.kernel_size;
     let shape = [channels_out, channels_in / config.groups, kh, kw];
-    conv.weight = Param::from_tensor(weight(shape, channels_in / config.groups * kh * kw));
+    let fan_in = channels_in / config.groups * kh * kw;
+    conv.weight = lazy(shape, device, move |device| weight(shape, fan_in, device));
     conv.bias = config
         .bias
         .then(|| Initializer::Zeros.init([channels_out], device));
@@ -96,7 +124,7 @@ fn patch_conv(
 pub fn normal_conv(config: &Conv2dConfig, std: f64, device: &Device) -> Conv2d {
     patch_conv(
         config,
-        |shape, _| Tensor::random(shape, Distribution::Normal(0.0, std), device),
+        move |shape, _, device| Tensor::random(shape, Distribution::Normal(0.0, std), device),
         device,
     )
 }
@@ -105,7 +133,7 @@ pub fn normal_conv(config: &Conv2dConfig, std: f64, device: &Device) -> Conv2d {
 pub fn lecun_normal_conv(config: &Conv2dConfig, device: &Device) -> Conv2d {
     patch_conv(
         config,
-        |shape, fan_in| {
+        |shape, fan_in, device| {
             truncated_normal(shape, device) * ((1.0 / fan_in as f64).sqrt() / TRUNCATED_STD)
         },
         device,
@@ -170,7 +198,10 @@ mod tests {
     #[test]
     fn the_pad_row_starts_at_zero() {
         let device = Device::default();
-        let table = normal_embedding(10, 8, 0.02, Some(0), &device).weight.val();
+        let embedding = normal_embedding(10, 8, 0.02, Some(0), &device);
+        // Drawn on first use only: a model built for a plan or an import draws nothing.
+        assert!(!embedding.weight.is_initialized());
+        let table = embedding.weight.val();
         let (_, pad_std, pad_max) = moments(table.clone().narrow(0, 0, 1));
         assert_eq!((pad_std, pad_max), (0.0, 0.0));
         let (_, rest_std, _) = moments(table.narrow(0, 1, 9));
