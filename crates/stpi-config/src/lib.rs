@@ -15,4 +15,4 @@ pub mod shape;
 pub use error::{ConfigError, Invalid};
 pub use field::{FieldPath, Key};
 pub use layers::Layers;
-pub use shape::{ModelShape, Preset, Shape};
+pub use shape::{ModelShape, Preset, Shape, StateInput};

@@ -57,10 +57,29 @@ impl Preset {
     }
 }
 
-/// The `[model]` keys that do not change a sample's shape: the paper's ablation switches and
-/// M, the semantic queries per prompt. The trainer reads and checks them; [`ModelShape`] is
-/// read with them taken out, so that any other key is still an error.
-pub const MODEL_SWITCHES: [&str; 4] = ["prompt_mask", "observation", "generators", "semantic"];
+/// The `[model]` keys that do not change a sample's shape: the paper's ablation switches, M,
+/// the semantic queries per prompt, and the instruction's token budget. The trainer reads and
+/// checks them; [`ModelShape`] is read with them taken out, so that any other key is still an
+/// error.
+pub const MODEL_SWITCHES: [&str; 5] = [
+    "prompt_mask",
+    "observation",
+    "generators",
+    "semantic",
+    "max_text_tokens",
+];
+
+/// Whether the robot's proprioceptive state enters the model, and how (SPEC §3.5).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StateInput {
+    /// The state is not read by the model.
+    #[default]
+    None,
+    /// π0.5's discrete state input: the normalised state, 256 bins per dimension, written as
+    /// text after the instruction (`"Task: …, State: 128 97 …;\nAction: "`).
+    Tokens,
+}
 
 /// A training config's `[model]` table, as far as the sample shape goes.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -71,6 +90,10 @@ pub struct ModelShape {
     pub views: Option<usize>,
     pub prompts: Option<usize>,
     pub horizon: Option<usize>,
+    /// Read here rather than by the trainer alone because it decides what a sample's text is,
+    /// which `stpi-data sample` shows.
+    #[serde(default)]
+    pub state: StateInput,
 }
 
 impl ModelShape {

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use indicatif::ProgressBar;
 
 use crate::config::SourceConfig;
+use crate::config::lerobot_with_state;
 use crate::depth::{decode_depth_png, frames_depth};
 use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result};
@@ -76,6 +77,7 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
             sidecar: None,
             subtasks: subtasks_for(path),
             features,
+            state: None,
         });
     }
     let has_shards = std::fs::read_dir(path).is_ok_and(|entries| {
@@ -90,6 +92,7 @@ pub fn detect(path: &Path) -> Result<SourceConfig> {
             sidecar: None,
             subtasks: subtasks_for(&crate::rlds::dataset_folder(path)),
             features: Default::default(),
+            state: None,
         });
     }
     if path.join("scans").is_dir() {
@@ -197,11 +200,15 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
             sidecar,
             subtasks,
             features,
+            state,
             ..
         } => {
             report.kind = "LeRobot";
             let sidecar = sidecar.clone().unwrap_or_else(|| path.join(SIDECAR));
-            match LeRobotDataset::open_mapping(path, features.clone()) {
+            let opened = LeRobotDataset::open_mapping(path, features.clone()).and_then(
+                |(ds, gaps)| Ok((lerobot_with_state(ds, state.as_ref())?, gaps)),
+            );
+            match opened {
                 Ok((ds, gaps)) => {
                     report.mapping = mapping_lines(*subtasks, Some(&ds.config));
                     report_gaps(gaps, mapping, &path.join("meta/info.json"), &mut report);
@@ -218,12 +225,14 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
             sidecar,
             subtasks,
             features,
+            state,
             ..
         } => {
             report.kind = "DROID RLDS";
             report.mapping = mapping_lines(*subtasks, None);
             match RldsDataset::open(path, features.clone()) {
-                Ok(ds) => {
+                Ok(mut ds) => {
+                    ds.state = state.clone();
                     let shapes = rlds_image_sizes(&ds, &mut report);
                     check_shard_lengths(&ds, path.is_dir(), &mut report);
                     let refs = ds.records().collect();

@@ -73,6 +73,9 @@ pub struct Episode {
     pub ee_poses: Vec<Pose>,
     /// Gripper value in [0, 1] as the dataset records it, one per frame (or empty with `ee_poses`).
     pub gripper: Vec<f64>,
+    /// The proprioceptive state vector of each frame (`crate::state`), all of one width, or
+    /// empty where the source reads no state (ScanNet, or no `features.state`).
+    pub state: Vec<Vec<f64>>,
     pub views: Vec<View>,
 }
 
@@ -133,6 +136,13 @@ impl Episode {
                 ));
             }
         }
+        if !self.state.is_empty() && self.state.len() != n {
+            errors.push(DataError::invalid(
+                self.at().field("state"),
+                format!("{n} values (one per frame)"),
+                self.state.len().to_string(),
+            ));
+        }
         for view in &self.views {
             let depth = view.depth.as_ref().map(|d| d.frames.len());
             for (field, len) in [
@@ -152,7 +162,7 @@ impl Episode {
         errors
     }
 
-    /// Non-finite or decreasing timestamps, non-finite poses and gripper values.
+    /// Non-finite or decreasing timestamps, non-finite poses, gripper and state values.
     fn value_errors(&self) -> Vec<DataError> {
         let mut errors = Vec::new();
         for (i, w) in self.timestamps.windows(2).enumerate() {
@@ -193,6 +203,15 @@ impl Episode {
                 ));
             }
         }
+        for (i, state) in self.state.iter().enumerate() {
+            if !state.iter().all(|v| v.is_finite()) {
+                errors.push(DataError::invalid(
+                    self.at().frame(i).field("state"),
+                    "finite values",
+                    format!("{state:?}"),
+                ));
+            }
+        }
         errors
     }
 }
@@ -219,6 +238,7 @@ pub(crate) mod tests {
                 })
                 .collect(),
             gripper: (0..n).map(|i| i as f64 / (n - 1) as f64).collect(),
+            state: (0..n).map(|i| vec![0.1 * i as f64, -0.2]).collect(),
             views: vec![View {
                 name: "cam".into(),
                 frames: FrameSource::Encoded(vec![Vec::new(); n]),
@@ -237,6 +257,7 @@ pub(crate) mod tests {
         let mut ep = straight_line_episode();
         ep.ee_poses[3].position[1] = f64::NAN;
         ep.gripper[5] = f64::INFINITY;
+        ep.state[6][1] = f64::NAN;
         ep.timestamps[7] = 0.0;
         ep.views[0].frames = FrameSource::Encoded(vec![Vec::new(); 9]);
         ep.views[0].depth = Some(DepthSource {
@@ -244,7 +265,8 @@ pub(crate) mod tests {
             encoding: DepthEncoding::Units { per_metre: 1000.0 },
         });
         let msgs: Vec<String> = ep.validate().iter().map(|e| e.to_string()).collect();
-        assert_eq!(msgs.len(), 5, "{msgs:#?}");
+        assert_eq!(msgs.len(), 6, "{msgs:#?}");
+        assert!(msgs.iter().any(|m| m.contains("frame 6, field `state`")));
         assert!(
             msgs.iter()
                 .any(|m| m.contains("field `cam depth`: expected 10 frames, found 11"))

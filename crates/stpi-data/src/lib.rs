@@ -12,7 +12,8 @@
 //!   [`subtasks`] says whether a source's sub-tasks come from the sidecar or are whole
 //!   episodes;
 //! - targets: [`actions`] (SPEC §3.9, using [`geometry`]) and [`sample`] (SPEC §5.2), where
-//!   every source's samples are assembled: readers only yield episodes and scenes;
+//!   every source's samples are assembled: readers only yield episodes and scenes; [`state`]
+//!   (the proprioceptive state and π0.5's discrete text form of it, SPEC §3.5);
 //! - feeding the trainer: [`source`] (datasets opened for sampling), [`loader`] (threads, seed
 //!   order, cursor), [`preprocess`] (224² letterbox, SigLIP/DINOv2 normalisation),
 //!   [`normalize`] (norm_stats.json), [`tokenize`] (instruction and caption token slots);
@@ -42,6 +43,7 @@ pub mod scannet;
 pub mod seed;
 pub mod sidecar;
 pub mod source;
+pub mod state;
 pub mod subtasks;
 pub mod tf_example;
 pub mod tfds;

@@ -1,6 +1,6 @@
-//! Action normalisation statistics (`norm_stats.json`, openpi's layout
-//! `{"norm_stats": {"actions": {mean, std, q01, q99}}}`) and the two normalisations of SPEC
-//! §3.9: quantile (π0.5: q01/q99 → [−1, 1]) and z-score.
+//! Action and state normalisation statistics (`norm_stats.json`, openpi's layout
+//! `{"norm_stats": {"actions": {mean, std, q01, q99}, "state": {…}}}`) and the two
+//! normalisations of SPEC §3.9: quantile (π0.5: q01/q99 → [−1, 1]) and z-score.
 
 use std::collections::BTreeMap;
 
@@ -8,7 +8,8 @@ use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::actions::action_at;
-use crate::error::Result;
+use crate::config::{DataConfig, Normalization};
+use crate::error::{DataError, Location, Result, parse_json, read_text};
 use crate::source::EpisodeSource;
 
 /// Added to the denominators, as openpi does, so a constant dimension does not divide by zero.
@@ -60,6 +61,11 @@ impl Columns {
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// Values per vector (0 before the first).
+    pub fn width(&self) -> usize {
+        self.columns.len()
     }
 }
 
@@ -128,6 +134,18 @@ impl DimStats {
         }
     }
 
+    /// A state vector normalised as `normalization` says, in f64 so that its bins
+    /// (`crate::state::discretize`) fall where openpi's float64 arithmetic puts them.
+    pub fn normalize_state(&self, state: &[f64], normalization: Normalization) -> Vec<f64> {
+        let dims = state.iter().enumerate().take(self.mean.len());
+        dims.map(|(d, &v)| match normalization {
+            Normalization::Quantile => (v - self.q01[d]) / (self.q99[d] - self.q01[d] + EPS) * 2.0 - 1.0,
+            Normalization::Zscore => (v - self.mean[d]) / (self.std[d] + EPS),
+        })
+        .chain(state.iter().skip(self.mean.len()).copied())
+        .collect()
+    }
+
     /// (x − mean)/(std + ε) on the first dims.
     pub fn zscore_normalize(&self, x: &mut [f32]) {
         for (d, v) in x.iter_mut().enumerate().take(self.mean.len()) {
@@ -165,6 +183,57 @@ pub fn gather_actions(
         for s in source.subtasks(pos) {
             for action in (s.start_frame..s.end_frame).filter_map(|i| action_at(&episode, i)) {
                 into.push(&action);
+            }
+        }
+        progress.inc(1);
+    }
+    Ok(())
+}
+
+/// The state statistics a run with `data` uses: the `state` entry of its `norm_stats` file, or
+/// computed over its sources as the trainer computes them when the file is not named. `None`
+/// where there are none (the file has no entry, or no source reads a state).
+pub fn state_stats(data: &DataConfig, progress: &ProgressBar) -> Result<Option<DimStats>> {
+    if let Some(path) = &data.norm_stats {
+        let mut file: NormStats = parse_json(path, &read_text(path)?)?;
+        return Ok(file.norm_stats.remove("state"));
+    }
+    let mut states = Columns::default();
+    for source in &data.sources {
+        if let Some(episodes) = source.open_episodes()? {
+            gather_states(&episodes, progress, &mut states)?;
+        }
+    }
+    Ok((!states.is_empty()).then(|| DimStats::compute(states)))
+}
+
+/// Adds the state of every frame that can be a sample's current frame (each frame of a
+/// sub-task) of an episode source to `into`. One `state` entry serves the whole run, as in
+/// openpi, so every source's state must have the width of the first.
+pub fn gather_states(
+    source: &EpisodeSource,
+    progress: &ProgressBar,
+    into: &mut Columns,
+) -> Result<()> {
+    progress.set_length(source.episode_count() as u64);
+    for pos in 0..source.episode_count() {
+        let episode = source.episode(pos)?;
+        for s in source.subtasks(pos) {
+            for state in episode.state.get(s.start_frame..s.end_frame).unwrap_or_default() {
+                if !into.is_empty() && state.len() != into.width() {
+                    return Err(DataError::invalid(
+                        Location::at(&episode.source)
+                            .episode(episode.key.clone())
+                            .field("[data.sources.state]"),
+                        format!(
+                            "a state of {} values, as the sources before it (one `state` entry \
+                             in norm_stats.json)",
+                            into.width()
+                        ),
+                        format!("{} values", state.len()),
+                    ));
+                }
+                into.push(state);
             }
         }
         progress.inc(1);
@@ -215,6 +284,17 @@ mod tests {
             s.q99[0]
         );
         assert_eq!(DimStats::compute(Columns::default()).count, 0);
+    }
+
+    #[test]
+    fn states_normalise_in_f64_like_the_actions() {
+        let rows: Columns = (0..=100).map(|i| [f64::from(i), 3.0]).collect();
+        let s = DimStats::compute(rows);
+        let q = s.normalize_state(&[99.0, 3.0, 7.0], Normalization::Quantile);
+        assert!((q[0] - (98.0 / (98.0 + EPS) * 2.0 - 1.0)).abs() < 1e-15, "{q:?}");
+        assert_eq!((q[1], q[2]), (-1.0, 7.0));
+        let z = s.normalize_state(&[50.0 + 850f64.sqrt()], Normalization::Zscore);
+        assert!((z[0] - 850f64.sqrt() / (850f64.sqrt() + EPS)).abs() < 1e-15);
     }
 
     #[test]

@@ -10,6 +10,7 @@ use serde::Deserialize;
 use crate::episode::{Episode, FrameSource, Pose, View};
 use crate::error::{DataError, EpisodeKey, Location, Result};
 use crate::geometry::rotation_from_extrinsic_xyz;
+use crate::state::{StateConfig, StateKind};
 use crate::tf_example::FeatureMap;
 use crate::tfrecord::TfRecordFile;
 
@@ -62,6 +63,8 @@ pub struct RldsDataset {
     pub root: PathBuf,
     pub shards: Vec<TfRecordFile>,
     pub config: RldsConfig,
+    /// The state each episode hands on (`[data.sources.state]`), `None` to read none.
+    pub state: Option<StateConfig>,
 }
 
 impl RldsDataset {
@@ -100,6 +103,7 @@ impl RldsDataset {
             root,
             shards,
             config,
+            state: None,
         })
     }
 
@@ -124,7 +128,7 @@ impl RldsDataset {
             )
         })?;
         let bytes = shard.read(r.record)?;
-        episode_from_example(&shard.path, r.record, &bytes, &self.config)
+        read_example(&shard.path, r.record, &bytes, &self.config, self.state.as_ref())
     }
 }
 
@@ -139,13 +143,50 @@ pub fn dataset_folder(path: &Path) -> PathBuf {
     }
 }
 
-/// Turns one serialized episode into an [`Episode`], checking every feature's kind and length
-/// (not the values: see [`Episode::validate`]).
+/// DROID's measured joint positions and gripper, the state π0.5's DROID policy reads.
+const JOINTS_KEY: &str = "steps/observation/joint_position";
+const STATE_GRIPPER_KEY: &str = "steps/observation/gripper_position";
+
+/// Turns one serialized episode without its state into an [`Episode`], checking every
+/// feature's kind and length (not the values: see [`Episode::validate`]).
 pub fn episode_from_example(
     path: &Path,
     record: usize,
     bytes: &[u8],
     config: &RldsConfig,
+) -> Result<Episode> {
+    read_example(path, record, bytes, config, None)
+}
+
+/// Each step's state: the `values` feature's row (any width), then the gripper's one value.
+fn states(
+    features: &FeatureMap,
+    steps: usize,
+    config: &RldsConfig,
+    state: &StateConfig,
+) -> Result<Vec<Vec<f64>>> {
+    let default = match state.kind {
+        StateKind::Joints => JOINTS_KEY,
+        StateKind::EePose => &config.pose_key,
+    };
+    let values = features.float_rows(state.values.as_deref().unwrap_or(default), steps)?;
+    let gripper = features.floats(
+        state.gripper.as_deref().unwrap_or(STATE_GRIPPER_KEY),
+        steps,
+    )?;
+    Ok(values
+        .iter()
+        .zip(gripper)
+        .map(|(row, &g)| row.iter().chain([&g]).map(|&v| f64::from(v)).collect())
+        .collect())
+}
+
+fn read_example(
+    path: &Path,
+    record: usize,
+    bytes: &[u8],
+    config: &RldsConfig,
+    state: Option<&StateConfig>,
 ) -> Result<Episode> {
     let mut features =
         FeatureMap::decode(Location::at(path).field(format!("record {record}")), bytes)?;
@@ -206,6 +247,10 @@ pub fn episode_from_example(
             })
         })
         .collect::<Result<_>>()?;
+    let state = match state {
+        Some(state) => states(&features, steps, config, state)?,
+        None => Vec::new(),
+    };
 
     Ok(Episode {
         key,
@@ -215,6 +260,7 @@ pub fn episode_from_example(
         timestamps: (0..steps).map(|i| i as f64 / config.fps).collect(),
         ee_poses,
         gripper,
+        state,
         views,
     })
 }

@@ -114,6 +114,21 @@ impl FeatureMap {
         }
     }
 
+    /// A float feature of `rows` equal rows of any width (a per-step vector flattened).
+    pub fn float_rows(&self, key: &str, rows: usize) -> Result<Vec<&[f32]>> {
+        match self.get(key)? {
+            Some(Kind::FloatList(l)) if rows > 0 && l.value.len() % rows == 0 => {
+                Ok(l.value.chunks_exact(l.value.len() / rows).collect())
+            }
+            Some(Kind::FloatList(l)) => Err(self.wrong_len(
+                key,
+                format!("a float_list of a multiple of {rows} values (one row per step)"),
+                l.value.len(),
+            )),
+            kind => Err(self.wrong_kind(key, "a float_list", kind)),
+        }
+    }
+
     pub fn int64s(&self, key: &str) -> Result<&[i64]> {
         match self.get(key)? {
             Some(Kind::Int64List(l)) => Ok(&l.value),

@@ -150,6 +150,26 @@ impl TextTokenizer {
         Ok(TokenSlot::build(tokens, width, self.pad, text.len() - keep))
     }
 
+    /// The instruction slot under `state = "tokens"`: BOS, then `text` (`crate::state`'s
+    /// π0.5 prompt), padded to `width`. Never cut: state tokens past the budget would be lost
+    /// silently and a cut instruction is a text π0.5 never saw, so a text that does not fit is
+    /// an error naming the budget.
+    pub fn state_instruction(&self, text: &str, width: usize) -> Result<TokenSlot> {
+        let mut tokens = vec![self.bos];
+        tokens.extend(self.encode(text)?);
+        if tokens.len() > width {
+            return Err(DataError::invalid(
+                Location::at("[model]").field("max_text_tokens"),
+                format!(
+                    "at least {} tokens for the instruction and its state ({text:?})",
+                    tokens.len()
+                ),
+                width.to_string(),
+            ));
+        }
+        Ok(TokenSlot::build(tokens, width, self.pad, 0))
+    }
+
     /// A caption slot: the description's tokens, then EOS, padded or cut to `width`. A cut
     /// drops the tail of the description but keeps EOS last, so greedy decoding of a caption
     /// still learns to stop inside its slot.
@@ -224,6 +244,26 @@ mod tests {
         assert_eq!(
             t.decode(&slot.ids).unwrap(),
             "Task: put the cup in the sink;\n"
+        );
+    }
+
+    #[test]
+    fn state_instruction_is_bos_then_the_text_and_never_cut() {
+        let t = fixture();
+        let text = crate::state::state_prompt("pick up the cup", &[0, 128, 255]);
+        let ids = t.encode(&text).unwrap();
+        let slot = t.state_instruction(&text, ids.len() + 3).unwrap();
+        assert_eq!(slot.ids[0], t.bos);
+        assert_eq!(&slot.ids[1..=ids.len()], ids.as_slice());
+        assert_eq!(slot.len(), ids.len() + 1);
+        assert_eq!(t.decode(&slot.ids).unwrap(), text);
+        let exact = t.state_instruction(&text, ids.len() + 1).unwrap();
+        assert_eq!(exact.mask, vec![true; ids.len() + 1]);
+        let err = t.state_instruction(&text, ids.len()).unwrap_err().to_string();
+        assert!(err.contains("field `max_text_tokens`"), "{err}");
+        assert!(
+            err.contains(&format!("at least {} tokens", ids.len() + 1)),
+            "{err}"
         );
     }
 

@@ -117,6 +117,7 @@ fn a_single_shard_finds_the_sidecar_of_its_folder_in_sample_as_in_check() {
         sidecar: None,
         subtasks: SubtaskMode::Sidecar,
         features: RldsConfig::default(),
+        state: None,
     };
     let folder = source(droid()).open().unwrap();
     let single = source(shard()).open().unwrap();
@@ -155,6 +156,7 @@ fn problems(path: PathBuf) -> Vec<String> {
         sidecar: None,
         subtasks: SubtaskMode::Sidecar,
         features: RldsConfig::default(),
+        state: None,
     };
     let report = check(&source, Mapping::Config, &ProgressBar::hidden());
     report.problems.iter().map(ToString::to_string).collect()

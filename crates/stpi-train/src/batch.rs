@@ -7,7 +7,8 @@ use stpi_data::loader::{Batch, LoadedSample};
 use stpi_data::normalize::DimStats;
 use stpi_data::preprocess::{dinov2_normalize, siglip_normalize};
 use stpi_data::sample::Sample;
-use stpi_data::tokenize::TextTokenizer;
+use stpi_data::state::StateText;
+use stpi_data::tokenize::{TextTokenizer, TokenSlot};
 use stpi_model::stpi::{Observations, StPiConfig, TextInputs};
 
 use crate::config::Normalization;
@@ -48,6 +49,8 @@ pub struct BatchBuilder {
     pub tokenizer: TextTokenizer,
     /// Statistics of the real action dimensions; `None` when the run has no actions.
     pub action_stats: Option<DimStats>,
+    /// Statistics of the state under `[model] state = "tokens"`; `None` leaves the state out.
+    pub state_stats: Option<DimStats>,
     pub normalization: Normalization,
 }
 
@@ -97,9 +100,7 @@ impl BatchBuilder {
     /// The instruction's token slot, then each prompt's caption slot and its targets.
     fn push_text(&self, sample: &Sample, host: &mut HostBatch) -> stpi_data::Result<()> {
         let s = &self.config.shape;
-        let slot = self
-            .tokenizer
-            .instruction(&sample.instruction, s.instruction_tokens)?;
+        let slot = self.instruction(sample)?;
         host.truncated += slot.truncated;
         host.instruction_ids
             .extend(slot.ids.iter().map(|&id| i64::from(id)));
@@ -123,6 +124,24 @@ impl BatchBuilder {
                 .push(prompt.duration_mask && prompt.valid);
         }
         Ok(())
+    }
+
+    /// The instruction's token slot, with π0.5's state text where the run reads the state and
+    /// the sample has one (ScanNet's samples have none and keep the plain instruction).
+    pub fn instruction(&self, sample: &Sample) -> stpi_data::Result<TokenSlot> {
+        let width = self.config.shape.instruction_tokens;
+        match &self.state_stats {
+            Some(stats) if !sample.state.is_empty() => {
+                let state = StateText::new(
+                    &sample.instruction,
+                    &sample.state,
+                    stats,
+                    self.normalization,
+                );
+                self.tokenizer.state_instruction(&state.text, width)
+            }
+            _ => self.tokenizer.instruction(&sample.instruction, width),
+        }
     }
 
     /// The action chunk, normalised with the run's statistics.

@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
+use stpi_config::StateInput;
 use stpi_data::loader::{Cursor, Loader, Mixture};
-use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
+use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions, gather_states};
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::groups::{ALL_GROUPS, Group};
@@ -286,6 +287,20 @@ fn batch_builder(
             )
             .into());
     }
+    let state_stats = match config.model.state() {
+        StateInput::None => None,
+        StateInput::Tokens => Some(norm_stats.norm_stats.get("state").cloned().ok_or_else(|| {
+            let (field, why) = match config.data.norm_stats {
+                Some(_) => ("data.norm_stats", "has no `state` entry (`stpi-data stats` writes one"),
+                None => ("data.sources", "gave no state to compute statistics from ("),
+            };
+            loaded.field_error(
+                &FieldPath::parse(field),
+                format!("[model] state = \"tokens\" needs state statistics, and this {why} \
+                         for sources with a `state` table)"),
+            )
+        })?),
+    };
     let tokenizer_path = loaded.tokenizer()?;
     let tokenizer = TextTokenizer::open(tokenizer_path)?;
     let vocab = model_config.llm.vocab_size.unwrap_or(0);
@@ -305,6 +320,7 @@ fn batch_builder(
         config: model_config.clone(),
         tokenizer,
         action_stats,
+        state_stats,
         normalization: config.data.normalization,
     })
 }
@@ -471,13 +487,17 @@ fn compute_norm_stats(config: &TrainConfig) -> Result<NormStats, TrainError> {
         })?;
         return parse_norm_stats(path, &text);
     }
-    let mut rows = Columns::default();
+    let (mut rows, mut states) = (Columns::default(), Columns::default());
     for source in &config.data.sources {
         if let Some(episodes) = source.open_episodes()? {
             gather_actions(&episodes, &ProgressBar::hidden(), &mut rows)?;
+            gather_states(&episodes, &ProgressBar::hidden(), &mut states)?;
         }
     }
     let mut stats = BTreeMap::new();
+    if !states.is_empty() {
+        stats.insert("state".to_string(), DimStats::compute(states));
+    }
     if !rows.is_empty() {
         let s = DimStats::compute(rows);
         let flat = s.near_constant();

@@ -7,13 +7,14 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use stpi_data::check::{Mapping, check, detect};
-use stpi_data::config::DataFile;
+use stpi_data::config::{DataFile, StateInput};
 use stpi_data::image_io::RgbImage;
 use stpi_data::loader::{LoaderConfig, Mixture};
-use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions};
+use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions, gather_states, state_stats};
 use stpi_data::preview::Preview;
 use stpi_data::sample::{Sample, SampleConfig};
 use stpi_data::source::SampleSource;
+use stpi_data::state::StateText;
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::{TextTokenizer, TokenSlot};
 use stpi_data::{DataError, Location};
@@ -76,16 +77,18 @@ enum Command {
         /// prompt's caption, with their masks and how many tokens did not fit.
         #[arg(long, value_name = "TOKENIZER_JSON")]
         tokenizer: Option<PathBuf>,
-        /// Instruction slot width (`max_text_tokens`) for --tokenizer.
-        #[arg(long, default_value_t = 48)]
-        instruction_tokens: usize,
+        /// Instruction slot width (`max_text_tokens`) for --tokenizer [default: 48, or π0.5's
+        /// 200 with `[model] state = "tokens"`].
+        #[arg(long)]
+        instruction_tokens: Option<usize>,
         /// Caption slot width (EOS included) for --tokenizer.
         #[arg(long, default_value_t = 16)]
         caption_tokens: usize,
     },
     /// Compute action normalisation statistics (mean, std, q01, q99 per dimension) over every
     /// valid action step of the config's episode sources, and warn about near-constant
-    /// dimensions that would blow up quantile normalisation.
+    /// dimensions that would blow up quantile normalisation. Sources with a `state` table add
+    /// `state` statistics over every frame a sample can start at.
     Stats {
         /// A training or data config.
         config: PathBuf,
@@ -197,7 +200,7 @@ fn locate<'a>(
 /// How `sample --tokenizer` slots the text.
 struct Slots {
     tokenizer: TextTokenizer,
-    instruction: usize,
+    instruction: Option<usize>,
     caption: usize,
 }
 
@@ -225,11 +228,18 @@ fn run_sample(
     let (source, i) = locate(&mixture, index, path)?;
     let sample_config = file.sample_config();
     let (sample, _) = source.sample(i, &sample_config)?;
+    let state = state_text(&file, &sample)?;
     let tokens = match &slots {
         None => None,
         Some(s) => Some((
-            s.tokenizer
-                .instruction(&sample.instruction, s.instruction)?,
+            match &state {
+                Some(state) => s
+                    .tokenizer
+                    .state_instruction(&state.text, s.instruction.unwrap_or(200))?,
+                None => s
+                    .tokenizer
+                    .instruction(&sample.instruction, s.instruction.unwrap_or(48))?,
+            },
             sample
                 .prompts
                 .iter()
@@ -238,11 +248,12 @@ fn run_sample(
         )),
     };
     let out = match json {
-        true => sample_json(path, &sample, tokens.as_ref())?,
+        true => sample_json(path, &sample, state.as_ref(), tokens.as_ref())?,
         false => summary(
             source.root(),
             &sample,
             sample_config.action_dim,
+            state.as_ref(),
             tokens.as_ref(),
         ),
     };
@@ -250,10 +261,41 @@ fn run_sample(
     Ok(())
 }
 
-/// `sample --json`: the sample, with its token slots under `tokens` when asked for.
-fn sample_json(path: &Path, sample: &Sample, tokens: Option<&Tokens>) -> Result<String, DataError> {
+/// The sample's state as the model reads it under `[model] state = "tokens"`; `None` when the
+/// model reads no state or the sample has none (ScanNet).
+fn state_text(file: &DataFile, sample: &Sample) -> Result<Option<StateText>, DataError> {
+    if file.state == StateInput::None || sample.state.is_empty() {
+        return Ok(None);
+    }
+    let stats = state_stats(&file.data, &progress("episodes"))?.ok_or_else(|| {
+        DataError::invalid(
+            Location::at(file.path()).field("data.norm_stats"),
+            "a `state` entry for [model] state = \"tokens\" (`stpi-data stats` writes one)",
+            "none",
+        )
+    })?;
+    let state = StateText::new(
+        &sample.instruction,
+        &sample.state,
+        &stats,
+        file.data.normalization,
+    );
+    Ok(Some(state))
+}
+
+/// `sample --json`: the sample, with the state as the model reads it under `state_tokens` and
+/// its token slots under `tokens` when asked for.
+fn sample_json(
+    path: &Path,
+    sample: &Sample,
+    state: Option<&StateText>,
+    tokens: Option<&Tokens>,
+) -> Result<String, DataError> {
     let mut value = serde_json::to_value(sample)
         .map_err(|e| DataError::malformed(Location::at(path), "JSON output", e))?;
+    if let Some(state) = state {
+        value["state_tokens"] = serde_json::json!(state);
+    }
     if let Some((instruction, captions)) = tokens {
         value["tokens"] = serde_json::json!({ "instruction": instruction, "captions": captions });
     }
@@ -264,7 +306,13 @@ fn sample_json(path: &Path, sample: &Sample, tokens: Option<&Tokens>) -> Result<
 }
 
 /// `sample` without `--json`: one line per target, action rows cut to their 8 real dims.
-fn summary(root: &Path, sample: &Sample, dim: usize, tokens: Option<&Tokens>) -> String {
+fn summary(
+    root: &Path,
+    sample: &Sample,
+    dim: usize,
+    state: Option<&StateText>,
+    tokens: Option<&Tokens>,
+) -> String {
     let mut out = String::new();
     let mut line = |text: String| {
         out.push_str(&text);
@@ -280,6 +328,13 @@ fn summary(root: &Path, sample: &Sample, dim: usize, tokens: Option<&Tokens>) ->
         "window       frames {:?}  t {:?} s",
         sample.window_frames, sample.timestamps
     ));
+    if !sample.state.is_empty() {
+        line(format!("state        {:?}", sample.state));
+    }
+    if let Some(state) = state {
+        line(format!("state bins   {:?}", state.bins));
+        line(format!("state text   {:?}", state.text));
+    }
     for (k, p) in sample.prompts.iter().enumerate() {
         line(match p.valid {
             false => format!("prompt {}     (padding)", k + 1),
@@ -390,10 +445,11 @@ const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper
 
 fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
     let file = DataFile::load(path)?;
-    let mut rows = Columns::default();
+    let (mut rows, mut states) = (Columns::default(), Columns::default());
     for source in &file.data.sources {
         if let Some(episodes) = source.open_episodes()? {
             gather_actions(&episodes, &progress("episodes"), &mut rows)?;
+            gather_states(&episodes, &progress("states"), &mut states)?;
         }
     }
     if rows.is_empty() {
@@ -412,8 +468,20 @@ fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
             ACTION_NAMES[d], stats.q01[d], stats.q99[d], stats.std[d]
         );
     }
+    let mut entries = vec![("actions".to_string(), stats)];
+    if !states.is_empty() {
+        let stats = DimStats::compute(states);
+        for d in stats.near_constant() {
+            eprintln!(
+                "note: state dim {d} is near-constant (q01 {:.3e}, q99 {:.3e}): its bins will \
+                 follow its noise",
+                stats.q01[d], stats.q99[d]
+            );
+        }
+        entries.push(("state".to_string(), stats));
+    }
     let file = NormStats {
-        norm_stats: [("actions".to_string(), stats)].into(),
+        norm_stats: entries.into_iter().collect(),
     };
     let text = serde_json::to_string_pretty(&file)
         .map_err(|e| DataError::malformed(Location::at(out), "JSON output", e))?;

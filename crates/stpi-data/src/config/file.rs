@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 use stpi_config::shape::MODEL_SWITCHES;
-use stpi_config::{ConfigError, Invalid, Layers, ModelShape, Shape};
+use stpi_config::{ConfigError, Invalid, Layers, ModelShape, Shape, StateInput};
 
 use super::{DataConfig, PATH_FIELDS};
 use crate::loader::LoaderConfig;
@@ -42,6 +42,8 @@ pub struct DataFile {
     pub seed: u64,
     /// What one sample holds, from `[model]`.
     pub shape: Shape,
+    /// Whether the model reads the state (`[model] state`).
+    pub state: StateInput,
     pub data: DataConfig,
     layers: Layers,
 }
@@ -60,12 +62,15 @@ impl DataFile {
         // A file meant to be included (`configs/smoke/common.toml`) may have no sources yet.
         let checked = match data.sources.is_empty() {
             true => data.validate_settings(),
-            false => data.validate(),
+            false => data
+                .validate()
+                .and_then(|()| data.validate_state(sections.model.state)),
         };
         checked.map_err(|e| layers.locate(e))?;
         Ok(DataFile {
             seed: sections.seed,
             shape: sections.model.shape(),
+            state: sections.model.state,
             data: sections.data,
             layers,
         })

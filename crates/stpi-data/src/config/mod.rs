@@ -31,10 +31,14 @@ mod source;
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
+pub use stpi_config::StateInput;
 use stpi_config::{Invalid, Shape};
+
+use crate::state::StateKind;
 
 pub use file::DataFile;
 pub use source::SourceConfig;
+pub(crate) use source::lerobot_with_state;
 
 use crate::loader::{LoaderConfig, Mixture};
 use crate::sample::SampleConfig;
@@ -141,6 +145,41 @@ impl DataConfig {
                 "at least one source weighted above 0 (every weight is 0, so nothing would be \
                  sampled)",
             ));
+        }
+        Ok(())
+    }
+
+    /// Under `state = "tokens"` every robot source names its state (ScanNet has none and its
+    /// samples keep the plain instruction); whatever the model reads, the sources that name one
+    /// agree on its kind, since `norm_stats.json` holds a single `state` entry.
+    pub fn validate_state(&self, input: StateInput) -> Result<(), Invalid> {
+        let mut first: Option<(usize, StateKind)> = None;
+        for (i, source) in self.sources.iter().enumerate() {
+            match (source.state(), source.subtasks()) {
+                (Some(state), _) => match first {
+                    Some((j, kind)) if kind != state.kind => {
+                        return Err(Invalid::new(
+                            format!("data.sources[{i}].state.kind"),
+                            format!(
+                                "\"{}\" as data.sources[{j}].state.kind (one state layout \
+                                 per run), found \"{}\"",
+                                kind.name(),
+                                state.kind.name()
+                            ),
+                        ));
+                    }
+                    Some(_) => {}
+                    None => first = Some((i, state.kind)),
+                },
+                (None, Some(_)) if input == StateInput::Tokens => {
+                    return Err(Invalid::new(
+                        format!("data.sources[{i}].state"),
+                        "a state table, e.g. `state = { kind = \"joints\" }`, since \
+                         [model] state = \"tokens\"",
+                    ));
+                }
+                (None, _) => {}
+            }
         }
         Ok(())
     }

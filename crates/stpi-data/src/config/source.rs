@@ -12,6 +12,7 @@ use crate::lerobot::{LeRobotConfig, LeRobotDataset};
 use crate::rlds::{RldsConfig, RldsDataset};
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
 use crate::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource};
+use crate::state::StateConfig;
 use crate::subtasks::SubtaskMode;
 
 fn one() -> f64 {
@@ -32,6 +33,9 @@ pub enum SourceConfig {
         subtasks: SubtaskMode,
         #[serde(default)]
         features: LeRobotConfig,
+        /// The proprioceptive state its episodes hand on; none when left out.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        state: Option<StateConfig>,
     },
     Rlds {
         path: PathBuf,
@@ -43,6 +47,9 @@ pub enum SourceConfig {
         subtasks: SubtaskMode,
         #[serde(default)]
         features: RldsConfig,
+        /// The proprioceptive state its episodes hand on; none when left out.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        state: Option<StateConfig>,
     },
     Scannet {
         path: PathBuf,
@@ -80,6 +87,16 @@ impl SourceConfig {
         }
     }
 
+    /// The state an episode source reads; `None` for ScanNet, which has no robot.
+    pub fn state(&self) -> Option<&StateConfig> {
+        match self {
+            SourceConfig::Lerobot { state, .. } | SourceConfig::Rlds { state, .. } => {
+                state.as_ref()
+            }
+            SourceConfig::Scannet { .. } => None,
+        }
+    }
+
     /// The same source with its dataset and sidecar paths resolved against `base` (the config
     /// file's folder).
     pub fn resolved(&self, base: &Path) -> SourceConfig {
@@ -103,9 +120,13 @@ impl SourceConfig {
                 sidecar,
                 subtasks,
                 features,
+                state,
                 ..
             } => (
-                EpisodeReader::LeRobot(LeRobotDataset::open(path, features.clone())?),
+                EpisodeReader::LeRobot(lerobot_with_state(
+                    LeRobotDataset::open(path, features.clone())?,
+                    state.as_ref(),
+                )?),
                 sidecar,
                 *subtasks,
             ),
@@ -114,9 +135,11 @@ impl SourceConfig {
                 sidecar,
                 subtasks,
                 features,
+                state,
                 ..
             } => {
-                let ds = RldsDataset::open(path, features.clone())?;
+                let mut ds = RldsDataset::open(path, features.clone())?;
+                ds.state = state.clone();
                 let refs = ds.records().collect();
                 (EpisodeReader::Rlds(ds, refs), sidecar, *subtasks)
             }
@@ -138,5 +161,16 @@ impl SourceConfig {
                 "none",
             )),
         }
+    }
+}
+
+/// The dataset with the state `state` asks for, if any.
+pub(crate) fn lerobot_with_state(
+    dataset: LeRobotDataset,
+    state: Option<&StateConfig>,
+) -> Result<LeRobotDataset> {
+    match state {
+        Some(state) => dataset.with_state(state),
+        None => Ok(dataset),
     }
 }

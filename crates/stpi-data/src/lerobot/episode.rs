@@ -34,11 +34,13 @@ impl Rows<'_> {
     }
 }
 
-/// Timestamps, poses and gripper values, one per frame (the last two empty without actions).
+/// Timestamps, poses, gripper values and states, one per frame (poses and gripper empty
+/// without actions, states without a state config).
 struct PerFrame {
     timestamps: Vec<f64>,
     ee_poses: Vec<Pose>,
     gripper: Vec<f64>,
+    state: Vec<Vec<f64>>,
 }
 
 impl LeRobotDataset {
@@ -73,6 +75,7 @@ impl LeRobotDataset {
             timestamps: per_frame.timestamps,
             ee_poses: per_frame.ee_poses,
             gripper: per_frame.gripper,
+            state: per_frame.state,
             views,
         })
     }
@@ -81,7 +84,9 @@ impl LeRobotDataset {
     fn data_columns(&self) -> Vec<&str> {
         let mut columns = vec![TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, TASK_INDEX];
         // The pose and the gripper may share a column (`observation.state[0:6]` and `[6]`).
-        for slot in self.actions.iter().flat_map(|a| [&a.ee_pose, &a.gripper]) {
+        let actions = self.actions.iter().flat_map(|a| [&a.ee_pose, &a.gripper]);
+        let state = self.state.iter().flat_map(|s| [&s.values, &s.gripper]);
+        for slot in actions.chain(state) {
             if !columns.contains(&slot.key.as_str()) {
                 columns.push(&slot.key);
             }
@@ -98,12 +103,11 @@ impl LeRobotDataset {
         let col = |name: &str| rows.table.column(name);
         let c_ts = col(TIMESTAMP)?;
         let actions = match &self.actions {
-            Some(a) => Some((
-                col(&a.ee_pose.key)?,
-                &a.ee_pose,
-                col(&a.gripper.key)?,
-                &a.gripper,
-            )),
+            Some(a) => Some([(col(&a.ee_pose.key)?, &a.ee_pose), (col(&a.gripper.key)?, &a.gripper)]),
+            None => None,
+        };
+        let state = match &self.state {
+            Some(s) => Some([(col(&s.values.key)?, &s.values), (col(&s.gripper.key)?, &s.gripper)]),
             None => None,
         };
         let n = rows.rows.len();
@@ -111,6 +115,7 @@ impl LeRobotDataset {
             timestamps: Vec::with_capacity(n),
             ee_poses: Vec::with_capacity(n),
             gripper: Vec::with_capacity(n),
+            state: Vec::with_capacity(n),
         };
         for (n, (_, row)) in rows.rows.iter().enumerate() {
             let floats = |c: usize, name: &str, len: usize| {
@@ -118,20 +123,24 @@ impl LeRobotDataset {
                     DataError::invalid(rows.at(n, name), format!("{len} floats"), found)
                 })
             };
-            out.timestamps.push(floats(c_ts, TIMESTAMP, 1)?[0]);
-            let Some((c_pose, pose, c_grip, grip)) = actions else {
-                continue;
-            };
-            let values = |c: usize, slot: &Slot| -> Result<Vec<f64>> {
+            let values = |(c, slot): (usize, &Slot)| -> Result<Vec<f64>> {
                 let all = floats(c, &slot.key, slot.width)?;
                 Ok(all[slot.offset..slot.offset + slot.len].to_vec())
             };
-            let p = values(c_pose, pose)?;
-            out.ee_poses.push(Pose {
-                position: [p[0], p[1], p[2]],
-                rotation: rotation_from_extrinsic_xyz(p[3], p[4], p[5]),
-            });
-            out.gripper.push(values(c_grip, grip)?[0]);
+            out.timestamps.push(floats(c_ts, TIMESTAMP, 1)?[0]);
+            if let Some([pose, grip]) = actions {
+                let p = values(pose)?;
+                out.ee_poses.push(Pose {
+                    position: [p[0], p[1], p[2]],
+                    rotation: rotation_from_extrinsic_xyz(p[3], p[4], p[5]),
+                });
+                out.gripper.push(values(grip)?[0]);
+            }
+            if let Some([state_values, grip]) = state {
+                let mut v = values(state_values)?;
+                v.extend(values(grip)?);
+                out.state.push(v);
+            }
         }
         Ok(out)
     }

@@ -21,6 +21,7 @@ use serde::Deserialize;
 
 use crate::depth::{DepthEncoding, DepthQuantisation};
 use crate::error::{DataError, Location, Result, parse_json, read_text};
+use crate::state::{StateConfig, StateKind};
 use info::{Info, Version};
 use roles::{Gap, Slot};
 
@@ -102,6 +103,13 @@ pub struct ActionSlots {
 }
 
 /// Where one episode's rows and videos are.
+/// Where the state's values and its gripper are (`[data.sources.state]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateSlots {
+    pub values: Slot,
+    pub gripper: Slot,
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeMeta {
     pub index: u64,
@@ -124,6 +132,8 @@ pub struct LeRobotDataset {
     pub config: LeRobotConfig,
     /// `None` where the pose or the gripper is a gap (only after [`LeRobotDataset::open_mapping`]).
     pub actions: Option<ActionSlots>,
+    /// `None` unless [`LeRobotDataset::with_state`] asked for a state.
+    pub state: Option<StateSlots>,
     pub episodes: Vec<EpisodeMeta>,
     /// task_index → task text.
     pub tasks: BTreeMap<i64, String>,
@@ -167,10 +177,49 @@ impl LeRobotDataset {
             version,
             config,
             actions,
+            state: None,
             episodes,
             tasks,
         };
         Ok((dataset, gaps))
+    }
+
+    /// The dataset with each episode's state read as `config` says, its references left out
+    /// filled as [`StateConfig`] documents.
+    pub fn with_state(mut self, config: &StateConfig) -> Result<Self> {
+        let info_path = self.info_path();
+        let has = |key: &str| self.info.features.contains_key(key).then(|| key.to_string());
+        let values = match (&config.values, config.kind) {
+            (Some(values), _) => Some(values.clone()),
+            (None, StateKind::Joints) => Some(
+                roles::guess_joints(&self.info).map_err(|gap| gap.into_error(&info_path))?,
+            ),
+            (None, StateKind::EePose) => self.config.ee_pose.clone(),
+        };
+        let gripper = config
+            .gripper
+            .clone()
+            .or_else(|| has(roles::DROID_STATE_GRIPPER))
+            .or_else(|| self.config.gripper.clone());
+        let resolve = |role: &str, reference: Option<String>, width: Option<usize>| {
+            let reference = reference.ok_or_else(|| {
+                DataError::invalid(
+                    Location::at(&info_path).field(format!("[data.sources.state] {role}")),
+                    "a feature reference (no guess fills it)",
+                    "none",
+                )
+            })?;
+            match width {
+                Some(len) => roles::resolve(&self.info, &info_path, role, &reference, len),
+                None => roles::resolve_any(&self.info, &info_path, role, &reference),
+            }
+        };
+        let state = StateSlots {
+            values: resolve("state.values", values, None)?,
+            gripper: resolve("state.gripper", gripper, Some(1))?,
+        };
+        self.state = Some(state);
+        Ok(self)
     }
 
     fn info_path(&self) -> PathBuf {

@@ -26,6 +26,10 @@ pub const DROID_VIEWS: [&str; 2] = [
     "observation.images.wrist_left",
 ];
 
+/// LeRobot's DROID port: the measured joints and gripper, π0.5's DROID state.
+pub const DROID_JOINTS: &str = "observation.state.joint_position";
+pub const DROID_STATE_GRIPPER: &str = "observation.state.gripper_position";
+
 /// Where a role's values are in a data row: `len` floats from `offset` of the `width`-float
 /// column `key`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -89,6 +93,25 @@ fn describe(feature: &Feature) -> String {
 
 fn is_float(feature: &Feature) -> bool {
     matches!(feature.dtype.as_str(), "float32" | "float64")
+}
+
+/// Resolves `reference` for a role of any width (the state's values): as many floats as the
+/// reference selects, the whole feature, one element or a range.
+pub fn resolve_any(info: &Info, info_path: &Path, role: &str, reference: &str) -> Result<Slot> {
+    let select = reference
+        .strip_suffix(']')
+        .and_then(|r| r.rsplit_once('['))
+        .map(|(_, select)| select);
+    let len = match select.map(|s| s.split_once(':')) {
+        None => info.feature(info_path, reference)?.len(),
+        Some(None) => 1,
+        Some(Some((a, b))) => match (a.trim().parse::<usize>(), b.trim().parse::<usize>()) {
+            (Ok(a), Ok(b)) => b.saturating_sub(a),
+            // Not a range of integers: `resolve` says so.
+            _ => 1,
+        },
+    };
+    resolve(info, info_path, role, reference, len.max(1))
 }
 
 /// Resolves `reference` for `role`, which needs `len` floats per frame.
@@ -343,6 +366,35 @@ pub fn guess_gripper(info: &Info) -> std::result::Result<String, Gap> {
     })
 }
 
+/// The joint positions of a `joints` state: DROID's key, or the consecutive elements of an
+/// `observation.*` feature whose names start with `joint`.
+pub fn guess_joints(info: &Info) -> std::result::Result<String, Gap> {
+    if info.features.contains_key(DROID_JOINTS) {
+        return Ok(DROID_JOINTS.into());
+    }
+    for (k, f) in candidates(info, "observation") {
+        let Some(names) = element_names(f) else {
+            continue;
+        };
+        let joint = |n: &String| n.to_lowercase().starts_with("joint");
+        let Some(start) = names.iter().position(joint) else {
+            continue;
+        };
+        let end = start + names[start..].iter().take_while(|n| joint(n)).count();
+        return Ok(match (start, end == f.len()) {
+            (0, true) => k.to_string(),
+            _ => format!("{k}[{start}:{end}]"),
+        });
+    }
+    Err(Gap {
+        role: "state.values",
+        expected: "the joint positions of a `joints` state: set `values` to a feature or a \
+                   slice such as \"observation.state[0:7]\""
+            .into(),
+        found: format!("no elements named joint… ({})", offered(info)),
+    })
+}
+
 /// The views: DROID's two cameras where the dataset has them, else every colour image or
 /// video feature in key order.
 pub fn guess_views(info: &Info) -> std::result::Result<Vec<String>, Gap> {
@@ -475,5 +527,18 @@ mod tests {
             "{gap:?}"
         );
         assert_eq!(guess_views(&joints_only).unwrap_err().role, "views");
+        assert_eq!(guess_joints(&i).unwrap(), "observation.state[0:7]");
+        assert_eq!(guess_joints(&joints_only).unwrap_err().role, "state.values");
+    }
+
+    #[test]
+    fn any_width_references_take_the_width_they_select() {
+        let (i, p) = (state_and_action(), Path::new("info.json"));
+        let len = |r: &str| resolve_any(&i, p, "state.values", r).map(|s| (s.offset, s.len));
+        assert_eq!(len("observation.state").unwrap(), (0, 8));
+        assert_eq!(len("observation.state[2:5]").unwrap(), (2, 3));
+        assert_eq!(len("observation.state[gripper]").unwrap(), (7, 1));
+        assert!(len("observation.state[5:2]").is_err());
+        assert!(len("observation.stat").is_err());
     }
 }

@@ -68,6 +68,7 @@ pub fn assemble(
         timestamps,
         prompts: prompts(episode, subtasks, c, t, config.prompts),
         actions,
+        state: episode.state.get(t).cloned().unwrap_or_default(),
     })
 }
 
@@ -146,6 +147,7 @@ mod tests {
         // k = 3: past the last sub-task.
         assert_eq!(s.prompts[2], PromptTarget::padding());
 
+        assert_eq!(s.state, ep.state[5]);
         // Steps 5 and 6 lie in "lift it" (end 7); 7 and 8 are past it.
         assert_eq!(s.actions.step_mask, [true, true, false, false]);
     }

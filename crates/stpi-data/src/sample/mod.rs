@@ -155,6 +155,10 @@ pub struct Sample {
     /// [K]
     pub prompts: Vec<PromptTarget>,
     pub actions: ActionChunk,
+    /// The robot's proprioceptive state at the current frame, raw (`crate::state`); empty where
+    /// the source reads none (ScanNet has no robot).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub state: Vec<f64>,
 }
 
 #[cfg(test)]

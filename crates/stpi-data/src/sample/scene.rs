@@ -78,5 +78,6 @@ pub fn assemble_scene(
         timestamps,
         prompts,
         actions: ActionChunk::empty(config.horizon, config.action_dim),
+        state: Vec::new(),
     })
 }

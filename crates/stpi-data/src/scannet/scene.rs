@@ -161,6 +161,8 @@ impl ScanNetScene {
             timestamps: self.timestamps(fps),
             ee_poses: Vec::new(),
             gripper: Vec::new(),
+            // No robot, so no state: a ScanNet sample's instruction never has a "State:" part.
+            state: Vec::new(),
             views: vec![View {
                 name: "color".into(),
                 frames: FrameSource::Files(self.frames.iter().map(|f| f.color.clone()).collect()),

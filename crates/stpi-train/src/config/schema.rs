@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-use stpi_config::Preset;
+use stpi_config::{Preset, StateInput};
 use stpi_data::config::DataConfig;
 use stpi_losses::Reduction;
 use stpi_model::dual_generator::Generators;
@@ -91,6 +91,17 @@ pub struct ModelConfig {
     pub semantic: Option<usize>,
     /// H, action steps per chunk.
     pub horizon: Option<usize>,
+    /// `none` (default) or `tokens`: π0.5's discrete state input in the instruction text.
+    pub state: Option<StateInput>,
+    /// Instruction token slots, BOS and state included. Default: the preset's (paper 48, tiny
+    /// 6), or with `state = "tokens"` π0.5's 200 (tiny 64).
+    pub max_text_tokens: Option<usize>,
+}
+
+impl ModelConfig {
+    pub fn state(&self) -> StateInput {
+        self.state.unwrap_or_default()
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -277,6 +288,12 @@ pub fn model_config(m: &ModelConfig) -> StPiConfig {
             *slot = value;
         }
     }
+    shape.instruction_tokens = match (m.max_text_tokens, m.state(), m.preset) {
+        (Some(tokens), _, _) => tokens,
+        (None, StateInput::None, _) => shape.instruction_tokens,
+        (None, StateInput::Tokens, Preset::Paper) => 200,
+        (None, StateInput::Tokens, Preset::Tiny) => 64,
+    };
     config
 }
 

@@ -206,9 +206,15 @@ impl LoadedConfig {
         self.validate_optim()?;
         self.validate_run()?;
         self.tokenizer()?;
-        self.config
-            .data
-            .validate()
+        if self.config.model.max_text_tokens == Some(0) {
+            return Err(self.error(
+                "model.max_text_tokens",
+                "at least 1 token (for BOS), found 0",
+            ));
+        }
+        let data = &self.config.data;
+        data.validate()
+            .and_then(|()| data.validate_state(self.config.model.state()))
             .map_err(|e| self.layers.locate(e))
     }
 

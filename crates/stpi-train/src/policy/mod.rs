@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use stpi_config::StateInput;
 use stpi_data::actions::ACTION_REAL_DIM;
 use stpi_data::config::SourceConfig;
 use stpi_data::loader::LoaderConfig;
@@ -120,6 +121,7 @@ impl Policy {
             config: trained.model_config.clone(),
             tokenizer,
             action_stats,
+            state_stats: state_stats(&trained, &norm_path)?,
             normalization: trained.config.data.normalization,
         };
         Ok(Policy { trained, builder })
@@ -218,6 +220,26 @@ fn source_error(config: &Path, index: usize, source: stpi_data::DataError) -> Tr
         field: format!("data.sources[{index}]"),
         source: Box::new(source),
     }
+}
+
+/// The state statistics of a checkpoint trained with `[model] state = "tokens"` (`None`
+/// otherwise), finite wherever they are used.
+fn state_stats(trained: &Trained, path: &Path) -> Result<Option<DimStats>, TrainError> {
+    if trained.config.model.state() == StateInput::None {
+        return Ok(None);
+    }
+    let bad = |message: String| TrainError::Io {
+        path: path.to_path_buf(),
+        message,
+    };
+    let stats = trained.norm_stats.norm_stats.get("state").ok_or_else(|| {
+        bad("no \"state\" entry, which a checkpoint trained with [model] state = \"tokens\" needs".into())
+    })?;
+    let values = [&stats.mean, &stats.std, &stats.q01, &stats.q99];
+    if !values.iter().all(|v| v.iter().all(|x| x.is_finite())) {
+        return Err(bad("\"state\" has non-finite statistics".into()));
+    }
+    Ok(Some(stats.clone()))
 }
 
 /// Statistics that can be inverted: one finite value per real action dim, std ≥ 0,

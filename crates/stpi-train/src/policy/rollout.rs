@@ -438,6 +438,7 @@ fn observed_sample(
         window_frames,
         prompts: vec![PromptTarget::padding(); config.prompts],
         actions: ActionChunk::empty(config.horizon, config.action_dim),
+        state: episode.state.get(t).cloned().unwrap_or_default(),
     })
 }
 
