@@ -256,7 +256,7 @@ mod tests {
         assert_eq!(slot.ids[0], t.bos);
         assert_eq!(&slot.ids[1..=ids.len()], ids.as_slice());
         assert_eq!(slot.len(), ids.len() + 1);
-        assert_eq!(t.decode(&slot.ids).unwrap(), text);
+        assert!(slot.ids[ids.len() + 1..].iter().all(|&id| id == t.pad));
         let exact = t.state_instruction(&text, ids.len() + 1).unwrap();
         assert_eq!(exact.mask, vec![true; ids.len() + 1]);
         let err = t.state_instruction(&text, ids.len()).unwrap_err().to_string();
