@@ -389,3 +389,52 @@ fn an_euler_step_from_tau_equals_openpis_step_from_one_minus_tau() {
     let err = (ours - openpi).abs().max().into_scalar::<f32>();
     assert!(err < 1e-6, "{err}");
 }
+
+/// Under `[model] state = "tokens"` the state is text in the instruction slot (SPEC §3.5):
+/// `[BOS] Task: … , State: b_1 … b_n ;\nAction: [PAD …]`. Nothing in the network tells a state
+/// token from a word of the instruction, so a change to either reaches exactly the same rows:
+/// every prefix row (bidirectional), every prompt and caption row (all attend the prefix).
+#[test]
+fn state_tokens_are_attended_like_instruction_tokens() {
+    let device = Device::default();
+    let mut config = StPiConfig::tiny();
+    // A budget that holds a short instruction and its state, as `state = "tokens"` grows it.
+    config.shape.instruction_tokens = 12;
+    let layout = config.layout();
+    let m = model(&config, &device);
+    let (obs, text) = inputs(&config, &device);
+    let width = config.shape.instruction_tokens;
+    let vocab = config.llm.vocab_size.unwrap() as i64;
+    let edit = |sample: usize, slot: usize| {
+        let mut ids: Vec<i64> = text
+            .instruction_ids
+            .to_data()
+            .convert::<i64>()
+            .try_to_vec()
+            .unwrap();
+        let i = sample * width + slot;
+        ids[i] = (ids[i] + 7) % vocab;
+        let mut t = text.clone();
+        t.instruction_ids = Tensor::<1, Int>::from_data(TensorData::new(ids, [BATCH * width]), &device)
+            .reshape([BATCH, width]);
+        m.plan(&obs, t).hidden
+    };
+    let base = m.plan(&obs, text.clone()).hidden;
+    let reached = |hidden: &Tensor<3>| -> Vec<bool> {
+        let len = base.dims()[1];
+        (0..len)
+            .map(|i| differs(&rows(&base, i, 1), &rows(hidden, i, 1)))
+            .collect()
+    };
+    // Sample 1 (all slots valid), slot 2: a word of the instruction; slot 9: a state bin.
+    let (word, bin) = (reached(&edit(1, 2)), reached(&edit(1, 9)));
+    assert_eq!(word, bin, "state and instruction tokens reach the same rows");
+    assert_eq!(word.len(), layout.len());
+    assert!(word.iter().all(|&r| r), "every row attends the instruction block");
+    // The last slot of sample 0 is padding (a text shorter than the budget): no other row
+    // attends it (its own row changes with its embedding, and is never read).
+    let padded = reached(&edit(0, width - 1));
+    let own = layout.prefix_len() - 1;
+    assert!(padded[own]);
+    assert!(padded.iter().enumerate().all(|(i, &r)| i == own || !r));
+}

@@ -527,8 +527,14 @@ mod tests {
             "{gap:?}"
         );
         assert_eq!(guess_views(&joints_only).unwrap_err().role, "views");
-        assert_eq!(guess_joints(&i).unwrap(), "observation.state[0:7]");
-        assert_eq!(guess_joints(&joints_only).unwrap_err().role, "state.values");
+        // j0 … j6 do not say joint.
+        assert_eq!(guess_joints(&i).unwrap_err().role, "state.values");
+        let named = info(serde_json::json!({
+            "observation.state": {"dtype": "float32", "shape": [9],
+                "names": ["gripper", "Joint_1", "joint_2", "joint_3", "gripper_2", "joint_5", "x", "y", "z"]},
+        }));
+        // The first run of joint names, however long.
+        assert_eq!(guess_joints(&named).unwrap(), "observation.state[1:4]");
     }
 
     #[test]
