@@ -205,9 +205,8 @@ pub fn check(source: &SourceConfig, mapping: Mapping, progress: &ProgressBar) ->
         } => {
             report.kind = "LeRobot";
             let sidecar = sidecar.clone().unwrap_or_else(|| path.join(SIDECAR));
-            let opened = LeRobotDataset::open_mapping(path, features.clone()).and_then(
-                |(ds, gaps)| Ok((lerobot_with_state(ds, state.as_ref())?, gaps)),
-            );
+            let opened = LeRobotDataset::open_mapping(path, features.clone())
+                .and_then(|(ds, gaps)| Ok((lerobot_with_state(ds, state.as_ref())?, gaps)));
             match opened {
                 Ok((ds, gaps)) => {
                     report.mapping = mapping_lines(*subtasks, Some(&ds.config));

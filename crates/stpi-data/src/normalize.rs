@@ -139,7 +139,9 @@ impl DimStats {
     pub fn normalize_state(&self, state: &[f64], normalization: Normalization) -> Vec<f64> {
         let dims = state.iter().enumerate().take(self.mean.len());
         dims.map(|(d, &v)| match normalization {
-            Normalization::Quantile => (v - self.q01[d]) / (self.q99[d] - self.q01[d] + EPS) * 2.0 - 1.0,
+            Normalization::Quantile => {
+                (v - self.q01[d]) / (self.q99[d] - self.q01[d] + EPS) * 2.0 - 1.0
+            }
             Normalization::Zscore => (v - self.mean[d]) / (self.std[d] + EPS),
         })
         .chain(state.iter().skip(self.mean.len()).copied())
@@ -219,7 +221,11 @@ pub fn gather_states(
     for pos in 0..source.episode_count() {
         let episode = source.episode(pos)?;
         for s in source.subtasks(pos) {
-            for state in episode.state.get(s.start_frame..s.end_frame).unwrap_or_default() {
+            for state in episode
+                .state
+                .get(s.start_frame..s.end_frame)
+                .unwrap_or_default()
+            {
                 if !into.is_empty() && state.len() != into.width() {
                     return Err(DataError::invalid(
                         Location::at(&episode.source)
@@ -291,7 +297,10 @@ mod tests {
         let rows: Columns = (0..=100).map(|i| [f64::from(i), 3.0]).collect();
         let s = DimStats::compute(rows);
         let q = s.normalize_state(&[99.0, 3.0, 7.0], Normalization::Quantile);
-        assert!((q[0] - (98.0 / (98.0 + EPS) * 2.0 - 1.0)).abs() < 1e-15, "{q:?}");
+        assert!(
+            (q[0] - (98.0 / (98.0 + EPS) * 2.0 - 1.0)).abs() < 1e-15,
+            "{q:?}"
+        );
         assert_eq!((q[1], q[2]), (-1.0, 7.0));
         let z = s.normalize_state(&[50.0 + 850f64.sqrt()], Normalization::Zscore);
         assert!((z[0] - 850f64.sqrt() / (850f64.sqrt() + EPS)).abs() < 1e-15);

@@ -128,7 +128,13 @@ impl RldsDataset {
             )
         })?;
         let bytes = shard.read(r.record)?;
-        read_example(&shard.path, r.record, &bytes, &self.config, self.state.as_ref())
+        read_example(
+            &shard.path,
+            r.record,
+            &bytes,
+            &self.config,
+            self.state.as_ref(),
+        )
     }
 }
 
@@ -170,10 +176,7 @@ fn states(
         StateKind::EePose => &config.pose_key,
     };
     let values = features.float_rows(state.values.as_deref().unwrap_or(default), steps)?;
-    let gripper = features.floats(
-        state.gripper.as_deref().unwrap_or(STATE_GRIPPER_KEY),
-        steps,
-    )?;
+    let gripper = features.floats(state.gripper.as_deref().unwrap_or(STATE_GRIPPER_KEY), steps)?;
     Ok(values
         .iter()
         .zip(gripper)

@@ -72,8 +72,7 @@ fn python_space(c: char) -> bool {
 pub fn state_prompt(instruction: &str, bins: &[i32]) -> String {
     let cleaned = instruction
         .trim_matches(python_space)
-        .replace('_', " ")
-        .replace('\n', " ");
+        .replace(['_', '\n'], " ");
     let state: Vec<String> = bins.iter().map(i32::to_string).collect();
     format!("Task: {cleaned}, State: {};\nAction: ", state.join(" "))
 }
@@ -136,6 +135,9 @@ mod tests {
             state_prompt("  pick_up the\ncup \n", &[0, 128, 255, -1]),
             "Task: pick up the cup, State: 0 128 255 -1;\nAction: "
         );
-        assert_eq!(state_prompt("\u{1f}x\u{1c}", &[]), "Task: x, State: ;\nAction: ");
+        assert_eq!(
+            state_prompt("\u{1f}x\u{1c}", &[]),
+            "Task: x, State: ;\nAction: "
+        );
     }
 }

@@ -259,7 +259,10 @@ mod tests {
         assert!(slot.ids[ids.len() + 1..].iter().all(|&id| id == t.pad));
         let exact = t.state_instruction(&text, ids.len() + 1).unwrap();
         assert_eq!(exact.mask, vec![true; ids.len() + 1]);
-        let err = t.state_instruction(&text, ids.len()).unwrap_err().to_string();
+        let err = t
+            .state_instruction(&text, ids.len())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("field `max_text_tokens`"), "{err}");
         assert!(
             err.contains(&format!("at least {} tokens", ids.len() + 1)),

@@ -28,10 +28,7 @@ fn motion(i: usize, n: usize) -> Vec<f64> {
     let i = i as f64;
     let joints = (0..7).map(|j| 0.1 * f64::from(j) + 0.05 * (0.3 * i + f64::from(j)).sin());
     let grip = (std::f64::consts::PI * i / n as f64).sin().powi(2);
-    joints
-        .chain([grip])
-        .map(|v| f64::from(v as f32))
-        .collect()
+    joints.chain([grip]).map(|v| f64::from(v as f32)).collect()
 }
 
 fn assert_close(got: &[f64], want: &[f64]) {
@@ -143,8 +140,7 @@ struct Case {
 fn state_text_is_openpis_byte_for_byte() {
     let path = root().join("tests/fixtures/state_tokens.json");
     let fixture: Fixture = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let tokenizer =
-        TextTokenizer::open(&root().join("datasets/tokenizer/tokenizer.json")).unwrap();
+    let tokenizer = TextTokenizer::open(&root().join("datasets/tokenizer/tokenizer.json")).unwrap();
     assert_eq!(fixture.cases.len(), 12);
     for case in &fixture.cases {
         let got = StateText::new(
@@ -156,7 +152,11 @@ fn state_text_is_openpis_byte_for_byte() {
         // The same float64 operations in numpy's order; serde_json's default float parsing
         // (without `float_roundtrip`) may land one ulp off Python's, hence the tolerance.
         for (g, w) in got.normalized.iter().zip(&case.normalized) {
-            assert!((g - w).abs() <= 1e-14 * w.abs().max(1.0), "{:?}", case.instruction);
+            assert!(
+                (g - w).abs() <= 1e-14 * w.abs().max(1.0),
+                "{:?}",
+                case.instruction
+            );
         }
         assert_eq!(got.normalized.len(), case.normalized.len());
         assert_eq!(got.bins, case.bins, "{:?}", case.instruction);
@@ -207,11 +207,8 @@ path = "DATASETS/droid_rlds/droid/1.0.1"
 fn configs_say_which_source_lacks_a_state_and_which_disagrees() {
     let tokens = "state = \"tokens\"";
     let with = |source: &str, state: &str| format!("{source}state = {{ kind = \"{state}\" }}\n");
-    let err = |name: &str, text: String| {
-        DataFile::load(&write(name, &text))
-            .unwrap_err()
-            .to_string()
-    };
+    let err =
+        |name: &str, text: String| DataFile::load(&write(name, &text)).unwrap_err().to_string();
     let e = err(
         "missing.toml",
         config(tokens, &format!("{}{DROID}", with(STAR, "joints"))),
@@ -227,7 +224,8 @@ fn configs_say_which_source_lacks_a_state_and_which_disagrees() {
     );
     assert!(e.contains("data.sources[1].state.kind"), "{e}");
     assert!(e.contains("\"joints\""), "{e}");
-    let scannet = "[[data.sources]]\nkind = \"scannet\"\npath = \"x\"\nstate = { kind = \"joints\" }\n";
+    let scannet =
+        "[[data.sources]]\nkind = \"scannet\"\npath = \"x\"\nstate = { kind = \"joints\" }\n";
     let e = err("scannet.toml", config(tokens, scannet));
     assert!(e.contains("state"), "{e}");
 

@@ -415,8 +415,9 @@ fn state_tokens_are_attended_like_instruction_tokens() {
         let i = sample * width + slot;
         ids[i] = (ids[i] + 7) % vocab;
         let mut t = text.clone();
-        t.instruction_ids = Tensor::<1, Int>::from_data(TensorData::new(ids, [BATCH * width]), &device)
-            .reshape([BATCH, width]);
+        t.instruction_ids =
+            Tensor::<1, Int>::from_data(TensorData::new(ids, [BATCH * width]), &device)
+                .reshape([BATCH, width]);
         m.plan(&obs, t).hidden
     };
     let base = m.plan(&obs, text.clone()).hidden;
@@ -428,9 +429,15 @@ fn state_tokens_are_attended_like_instruction_tokens() {
     };
     // Sample 1 (all slots valid), slot 2: a word of the instruction; slot 9: a state bin.
     let (word, bin) = (reached(&edit(1, 2)), reached(&edit(1, 9)));
-    assert_eq!(word, bin, "state and instruction tokens reach the same rows");
+    assert_eq!(
+        word, bin,
+        "state and instruction tokens reach the same rows"
+    );
     assert_eq!(word.len(), layout.len());
-    assert!(word.iter().all(|&r| r), "every row attends the instruction block");
+    assert!(
+        word.iter().all(|&r| r),
+        "every row attends the instruction block"
+    );
     // The last slot of sample 0 is padding (a text shorter than the budget): no other row
     // attends it (its own row changes with its embedding, and is never read).
     let padded = reached(&edit(0, width - 1));

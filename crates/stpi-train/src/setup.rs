@@ -289,17 +289,24 @@ fn batch_builder(
     }
     let state_stats = match config.model.state() {
         StateInput::None => None,
-        StateInput::Tokens => Some(norm_stats.norm_stats.get("state").cloned().ok_or_else(|| {
-            let (field, why) = match config.data.norm_stats {
-                Some(_) => ("data.norm_stats", "has no `state` entry (`stpi-data stats` writes one"),
-                None => ("data.sources", "gave no state to compute statistics from ("),
-            };
-            loaded.field_error(
-                &FieldPath::parse(field),
-                format!("[model] state = \"tokens\" needs state statistics, and this {why} \
-                         for sources with a `state` table)"),
-            )
-        })?),
+        StateInput::Tokens => {
+            Some(norm_stats.norm_stats.get("state").cloned().ok_or_else(|| {
+                let (field, why) = match config.data.norm_stats {
+                    Some(_) => (
+                        "data.norm_stats",
+                        "has no `state` entry (`stpi-data stats` writes one",
+                    ),
+                    None => ("data.sources", "gave no state to compute statistics from ("),
+                };
+                loaded.field_error(
+                    &FieldPath::parse(field),
+                    format!(
+                        "[model] state = \"tokens\" needs state statistics, and this {why} \
+                         for sources with a `state` table)"
+                    ),
+                )
+            })?)
+        }
     };
     let tokenizer_path = loaded.tokenizer()?;
     let tokenizer = TextTokenizer::open(tokenizer_path)?;

@@ -10,7 +10,9 @@ use stpi_data::check::{Mapping, check, detect};
 use stpi_data::config::{DataFile, StateInput};
 use stpi_data::image_io::RgbImage;
 use stpi_data::loader::{LoaderConfig, Mixture};
-use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions, gather_states, state_stats};
+use stpi_data::normalize::{
+    Columns, DimStats, NormStats, gather_actions, gather_states, state_stats,
+};
 use stpi_data::preview::Preview;
 use stpi_data::sample::{Sample, SampleConfig};
 use stpi_data::source::SampleSource;

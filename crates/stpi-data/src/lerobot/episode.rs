@@ -103,11 +103,17 @@ impl LeRobotDataset {
         let col = |name: &str| rows.table.column(name);
         let c_ts = col(TIMESTAMP)?;
         let actions = match &self.actions {
-            Some(a) => Some([(col(&a.ee_pose.key)?, &a.ee_pose), (col(&a.gripper.key)?, &a.gripper)]),
+            Some(a) => Some([
+                (col(&a.ee_pose.key)?, &a.ee_pose),
+                (col(&a.gripper.key)?, &a.gripper),
+            ]),
             None => None,
         };
         let state = match &self.state {
-            Some(s) => Some([(col(&s.values.key)?, &s.values), (col(&s.gripper.key)?, &s.gripper)]),
+            Some(s) => Some([
+                (col(&s.values.key)?, &s.values),
+                (col(&s.gripper.key)?, &s.gripper),
+            ]),
             None => None,
         };
         let n = rows.rows.len();

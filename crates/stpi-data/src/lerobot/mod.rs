@@ -188,12 +188,17 @@ impl LeRobotDataset {
     /// filled as [`StateConfig`] documents.
     pub fn with_state(mut self, config: &StateConfig) -> Result<Self> {
         let info_path = self.info_path();
-        let has = |key: &str| self.info.features.contains_key(key).then(|| key.to_string());
+        let has = |key: &str| {
+            self.info
+                .features
+                .contains_key(key)
+                .then(|| key.to_string())
+        };
         let values = match (&config.values, config.kind) {
             (Some(values), _) => Some(values.clone()),
-            (None, StateKind::Joints) => Some(
-                roles::guess_joints(&self.info).map_err(|gap| gap.into_error(&info_path))?,
-            ),
+            (None, StateKind::Joints) => {
+                Some(roles::guess_joints(&self.info).map_err(|gap| gap.into_error(&info_path))?)
+            }
             (None, StateKind::EePose) => self.config.ee_pose.clone(),
         };
         let gripper = config

@@ -233,7 +233,10 @@ fn state_stats(trained: &Trained, path: &Path) -> Result<Option<DimStats>, Train
         message,
     };
     let stats = trained.norm_stats.norm_stats.get("state").ok_or_else(|| {
-        bad("no \"state\" entry, which a checkpoint trained with [model] state = \"tokens\" needs".into())
+        bad(
+            "no \"state\" entry, which a checkpoint trained with [model] state = \"tokens\" needs"
+                .into(),
+        )
     })?;
     let values = [&stats.mean, &stats.std, &stats.q01, &stats.q99];
     if !values.iter().all(|v| v.iter().all(|x| x.is_finite())) {

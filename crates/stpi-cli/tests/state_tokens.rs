@@ -1,0 +1,109 @@
+//! `[model] state = "tokens"` end to end (issue 19): a stage-3 smoke run whose sources hand on
+//! their joint positions and gripper trains, resumes bit for bit, and saves state statistics;
+//! `stpi-data sample` shows the state, its bins and the instruction text with it.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use stpi_data::normalize::NormStats;
+use stpi_train::checkpoint;
+
+mod support;
+
+use support::{losses, root, scratch, text, train_on};
+
+const CONFIG: &str = "configs/smoke/stage3_state.toml";
+
+/// Every file a checkpoint's checksums list, by name, with its bytes.
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file())
+        .map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            (name, std::fs::read(&p).unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn a_state_token_run_trains_and_resumes_exactly() {
+    let dir = scratch("state_tokens", "resume");
+    let (straight, split) = (dir.join("straight"), dir.join("split"));
+    train_on(CONFIG, &straight, "flex", &[]);
+    let out = train_on(CONFIG, &split, "flex", &["--stop-after", "3"]);
+    assert!(out.contains("continue with --resume"), "{out}");
+    let out = train_on(CONFIG, &split, "flex", &["--resume"]);
+    assert!(out.contains("at step 3"), "{out}");
+
+    let (a, b) = (
+        checkpoint::latest(&straight).unwrap(),
+        checkpoint::latest(&split).unwrap(),
+    );
+    assert_eq!(a.file_name(), b.file_name());
+    assert!(
+        files(&a) == files(&b),
+        "checkpoint files differ after resume"
+    );
+    assert_eq!(
+        losses(&straight.join("metrics.jsonl")),
+        losses(&split.join("metrics.jsonl"))
+    );
+    // The statistics the run normalised the state with: joints (7) + gripper, over 3 sources.
+    let stats: NormStats = serde_json::from_slice(&files(&a)[checkpoint::NORM_STATS]).unwrap();
+    let state = &stats.norm_stats["state"];
+    assert_eq!(state.q01.len(), 8);
+    assert!(state.q01.iter().zip(&state.q99).all(|(lo, hi)| lo < hi));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn sample_shows_the_state_its_bins_and_the_text() {
+    let tokenizer = root().join("datasets/tokenizer/tokenizer.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-data"))
+        .current_dir(root())
+        .args(["sample", CONFIG, "--index", "0", "--json", "--tokenizer"])
+        .arg(&tokenizer)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let state = json["state"].as_array().unwrap();
+    assert_eq!(state.len(), 8, "{json}");
+    let shown = &json["state_tokens"];
+    let bins: Vec<i64> = shown["bins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b.as_i64().unwrap())
+        .collect();
+    assert_eq!(bins.len(), 8);
+    assert!(bins.iter().all(|b| (-1..=255).contains(b)), "{bins:?}");
+    let words: Vec<String> = bins.iter().map(i64::to_string).collect();
+    let text_field = shown["text"].as_str().unwrap();
+    let instruction = json["instruction"].as_str().unwrap();
+    assert!(text_field.starts_with(&format!("Task: {}, State: ", instruction.trim())));
+    assert!(
+        text_field.ends_with(&format!("{};\nAction: ", words.join(" "))),
+        "{text_field:?}"
+    );
+    // The instruction slot is BOS then the text, sized for it (200 by default).
+    let slot = &json["tokens"]["instruction"];
+    assert_eq!(slot["ids"].as_array().unwrap().len(), 200);
+    assert_eq!(slot["ids"][0], 2);
+    assert_eq!(slot["truncated"], 0);
+
+    // A budget that cannot hold instruction + state is an error naming the field.
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-data"))
+        .current_dir(root())
+        .args(["sample", CONFIG, "--tokenizer"])
+        .arg(&tokenizer)
+        .args(["--instruction-tokens", "10"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let message = text(&out);
+    assert!(message.contains("max_text_tokens"), "{message}");
+}
