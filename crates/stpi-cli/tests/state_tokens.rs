@@ -56,6 +56,21 @@ fn a_state_token_run_trains_and_resumes_exactly() {
     let state = &stats.norm_stats["state"];
     assert_eq!(state.q01.len(), 8);
     assert!(state.q01.iter().zip(&state.q99).all(|(lo, hi)| lo < hi));
+
+    // The checkpoint serves inference: the policy reads the saved state statistics and
+    // writes each observed frame's state into the instruction as training did.
+    let report = dir.join("infer.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_stpi-infer"))
+        .current_dir(root())
+        .arg("--checkpoint")
+        .arg(&straight)
+        .args(["--episode", "0", "--steps", "2", "--output"])
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert!(!r["plans"].as_array().unwrap().is_empty(), "{r}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

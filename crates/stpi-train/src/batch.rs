@@ -128,7 +128,7 @@ impl BatchBuilder {
 
     /// The instruction's token slot, with π0.5's state text where the run reads the state and
     /// the sample has one (ScanNet's samples have none and keep the plain instruction).
-    pub fn instruction(&self, sample: &Sample) -> stpi_data::Result<TokenSlot> {
+    fn instruction(&self, sample: &Sample) -> stpi_data::Result<TokenSlot> {
         let width = self.config.shape.instruction_tokens;
         match &self.state_stats {
             Some(stats) if !sample.state.is_empty() => {
