@@ -223,8 +223,8 @@ def request_chunk(
         )
     if actions.shape[0] < replan_steps:
         raise EvalError(
-            f"the server returns chunks of {actions.shape[0]} actions; --replan-steps {replan_steps} "
-            f"needs at least that many (use --replan-steps {actions.shape[0]} or less)"
+            f"the server returns chunks of {actions.shape[0]} actions, fewer than --replan-steps "
+            f"{replan_steps} (use --replan-steps {actions.shape[0]} or less)"
         )
     if not np.all(np.isfinite(actions)):
         raise EvalError("the server returned non-finite actions")
