@@ -15,8 +15,12 @@ Set-up (a venv outside the repo; versions pinned in scripts/requirements-sim.txt
 
 Run (the server first, in another terminal):
 
-    stpi-serve --checkpoint runs/smoke/stage3 --port 8000 --observation libero
+    stpi-serve --checkpoint <run>/stage3 --port 8000 --observation scripts/sim_observation.toml
     /work/venvs/sim/bin/python scripts/eval_metaworld.py --tasks push-v3 --episodes 3
+
+(`--observation libero` works too; scripts/sim_observation.toml adds the frames' simulated
+time. The smoke checkpoint returns chunks of 4 actions: add `--replan-steps 4`, and
+`--fast-render` for a quick CPU run.)
 
 What the server receives (the keys of its `libero` observation preset):
   observation/image        camera 1 of --cameras (default corner2, placed and rotated as
