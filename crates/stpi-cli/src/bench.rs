@@ -22,11 +22,15 @@ use stpi_model::siglip::SiglipConfig;
 use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
 use stpi_model::synthetic::synthetic_inputs;
 use stpi_model::time_encoder::TimeEncoderConfig;
+use stpi_serve::client::{Client, libero_observation};
+use stpi_serve::numpy::get;
+use stpi_serve::session::Session;
+use stpi_serve::{Mapping, ServeOptions, Server};
 use stpi_train::batch::{ModelBatch, Targets};
 use stpi_train::config::OptimConfig;
 use stpi_train::memory_plan::{PlanStep, plan};
 use stpi_train::optimizer::AdamW;
-use stpi_train::policy::decode_greedy;
+use stpi_train::policy::{Policy, decode_greedy};
 use stpi_train::precision::{self, Precision};
 use stpi_train::replicas::Replicas;
 use stpi_train::step::{Part, Step, Watch, train_step};
@@ -567,4 +571,104 @@ mod tests {
         // The parts are consecutive spans inside the step: together at most all of it.
         assert!(parts.iter().sum::<f64>() <= t.step_ms_median, "{t:?}");
     }
+}
+
+/// Round trips through `stpi-serve`'s server against the same plan called in process.
+#[derive(Debug, Serialize)]
+pub struct ServeTiming {
+    pub requests: usize,
+    /// `Policy::act_live` on the same window, in this process.
+    pub in_process_p50_ms: f64,
+    pub in_process_p99_ms: f64,
+    /// Request sent → reply read, over a 127.0.0.1 websocket.
+    pub round_trip_p50_ms: f64,
+    pub round_trip_p99_ms: f64,
+    /// The server's own `server_timing.infer_ms`.
+    pub server_infer_p50_ms: f64,
+    /// Round trip − in process (medians): packing, socket, unpacking, the request's decoding.
+    pub overhead_p50_ms: f64,
+    /// `overhead_p50_ms / in_process_p50_ms`.
+    pub overhead_fraction: f64,
+    /// Bytes of one request (two 224² uint8 images, an 8-dim state, a prompt).
+    pub request_bytes: usize,
+}
+
+/// Serves `served` on a free 127.0.0.1 port and sends it `warmup + iters` LIBERO-keyed
+/// requests from one client, each followed by the same window planned by `local` in process
+/// (interleaved, so that a shared machine's load hits both alike). Runs the model on the
+/// compute pool as the server does, so it must not itself be called from the pool.
+pub fn serve_latency(
+    served: Policy,
+    local: &Policy,
+    (steps, warmup, iters): (usize, usize, usize),
+    device: &Device,
+) -> Result<ServeTiming, String> {
+    let options = ServeOptions {
+        mapping: Mapping::libero(),
+        api_key: None,
+        max_request_bytes: 32 << 20,
+        steps,
+        seed: 0,
+    };
+    let (mapping, _) = Mapping::libero().fit_views(local.views());
+    let server =
+        Server::bind("127.0.0.1:0", served, device.clone(), options).map_err(|e| e.to_string())?;
+    let address = server.local_addr().map_err(|e| e.to_string())?;
+    std::thread::spawn(move || server.run());
+    let mut client = Client::connect(address)?;
+    let mut session = Session::new(local.sample_config().window, local.views());
+    let (mut local_ms, mut trip_ms, mut infer_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut request_bytes = 0;
+    for i in 0..warmup + iters {
+        let request = libero_observation(i as u64, "pick up the red block");
+        request_bytes = request.len();
+        let start = Instant::now();
+        let reply = client.request(request.clone())?;
+        let t_trip = ms(start);
+        let infer = reply_infer_ms(&reply)?;
+
+        let Ok(rmpv::Value::Map(entries)) = rmpv::decode::read_value(&mut &request[..]) else {
+            unreachable!("the request was packed above");
+        };
+        let observed = mapping.decode(&entries).map_err(|e| e.to_string())?;
+        let window = session.observe(observed);
+        let start = Instant::now();
+        stpi_kernels::on_compute_pool(|| local.act_live(&window, steps, i as u64, device))
+            .map_err(|e| e.to_string())?;
+        let t_local = ms(start);
+        if i >= warmup {
+            local_ms.push(t_local);
+            trip_ms.push(t_trip);
+            infer_ms.push(infer);
+        }
+    }
+    let (local_p50, trip_p50) = (median(local_ms.clone()), median(trip_ms.clone()));
+    Ok(ServeTiming {
+        requests: iters,
+        in_process_p50_ms: local_p50,
+        in_process_p99_ms: percentile(local_ms, 0.99),
+        round_trip_p50_ms: trip_p50,
+        round_trip_p99_ms: percentile(trip_ms, 0.99),
+        server_infer_p50_ms: median(infer_ms),
+        overhead_p50_ms: trip_p50 - local_p50,
+        overhead_fraction: (trip_p50 - local_p50) / local_p50,
+        request_bytes,
+    })
+}
+
+fn reply_infer_ms(reply: &[u8]) -> Result<f64, String> {
+    let value = rmpv::decode::read_value(&mut &reply[..]).map_err(|e| e.to_string())?;
+    let timing = value.as_map().and_then(|m| get(m, "server_timing"));
+    timing
+        .and_then(|t| t.as_map())
+        .and_then(|t| get(t, "infer_ms"))
+        .and_then(rmpv::Value::as_f64)
+        .ok_or_else(|| format!("a reply without server_timing.infer_ms: {value}"))
+}
+
+/// The `q` quantile (nearest rank) of `v`, which is not empty.
+fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
 }

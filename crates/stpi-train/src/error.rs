@@ -210,6 +210,9 @@ pub enum TrainError {
     /// An option that counts something (`steps`, `batch_size`) set to 0.
     #[error("{option} must be at least 1")]
     Zero { option: &'static str },
+    /// A live window ([`crate::policy::act::LiveWindow`]) the model cannot observe.
+    #[error("live window: expected {expected}, found {found}")]
+    LiveWindow { expected: String, found: usize },
     /// Evaluation over sources that hold no sample.
     #[error("the sources hold no samples")]
     NoSamples,

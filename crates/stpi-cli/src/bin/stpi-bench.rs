@@ -1,18 +1,20 @@
 //! `stpi-bench`: throughput of the model's building blocks and latency of inference, printed
 //! as one JSON line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
 use stpi_cli::bench::{
-    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, step_preset, training_step,
+    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, mid_size, serve_latency,
+    step_preset, training_step,
 };
 use stpi_cli::device::DeviceChoice;
 use stpi_kernels::on_compute_pool;
 use stpi_model::groups::ALL_GROUPS;
 use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
+use stpi_train::policy::{OpenOptions, Policy};
 use stpi_train::precision::{self, Dtype, Precision};
 use stpi_train::trained::Trained;
 
@@ -32,6 +34,12 @@ use stpi_train::trained::Trained;
 ///
 ///   stpi-bench infer --checkpoint runs/smoke/stage3 --steps 10
 ///   stpi-bench --device cuda:0 infer --preset paper --steps 10
+///
+/// Round trips through stpi-serve (openpi's websocket protocol on 127.0.0.1) against the same
+/// plan called in process, with the trained model or a mid-size one:
+///
+///   stpi-bench serve --checkpoint runs/smoke/stage3 --iters 20
+///   stpi-bench serve --checkpoint runs/smoke/stage3 --preset mid --iters 5
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
@@ -105,6 +113,25 @@ enum Command {
         #[arg(long, default_value = "f32")]
         precision: Dtype,
     },
+    /// Round trips through stpi-serve (one client, 127.0.0.1) against the same plan in process.
+    Serve {
+        /// A run or checkpoint folder: its tokenizer, statistics and, with --preset checkpoint,
+        /// its model.
+        #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
+        checkpoint: PathBuf,
+        /// checkpoint (the trained model), or mid: a randomly initialised mid-size model
+        /// with the checkpoint's tokenizer and statistics.
+        #[arg(long, default_value = "checkpoint")]
+        preset: String,
+        /// T: Euler steps per chunk.
+        #[arg(long, default_value_t = 10)]
+        steps: usize,
+        #[arg(long, default_value_t = 2)]
+        warmup: usize,
+        /// Timed requests; p50 and p99 are reported.
+        #[arg(long, default_value_t = 20)]
+        iters: usize,
+    },
 }
 
 fn main() {
@@ -119,6 +146,19 @@ fn main() {
             std::process::exit(2);
         }
     };
+    // The server runs each request on the compute pool from its own thread, so the client
+    // side must stay off the pool.
+    if let Command::Serve {
+        checkpoint,
+        preset,
+        steps,
+        warmup,
+        iters,
+    } = &cli.command
+    {
+        let measured = bench_serve(checkpoint, preset, (*steps, *warmup, *iters), &device);
+        return report(measured, &cli.device);
+    }
     on_compute_pool(move || run(cli, device));
 }
 
@@ -162,11 +202,16 @@ fn run(cli: Cli, device: Device) {
             (warmup, iters),
             &device,
         ),
+        Command::Serve { .. } => unreachable!("run off the compute pool by main"),
     };
+    report(measured, &cli.device);
+}
+
+fn report(measured: Result<serde_json::Value, Refusal>, device: &DeviceChoice) {
     match measured {
         Ok(mut report) => {
             report["impl"] = "stpi-burn".into();
-            report["device"] = format!("{:?}", cli.device).into();
+            report["device"] = format!("{device:?}").into();
             report["threads"] = std::env::var("RAYON_NUM_THREADS").ok().into();
             println!("{report}");
         }
@@ -284,6 +329,53 @@ fn bench_infer(
         "weight_mb": precision::weight_bytes(&model) as f64 / f64::from(1u32 << 20),
         "model": checkpoint.map_or(preset, |p| p.display().to_string()),
         "shape": model.config.shape,
+        "timing": timing,
+    }))
+}
+
+fn bench_serve(
+    checkpoint: &Path,
+    preset: &str,
+    (steps, warmup, iters): (usize, usize, usize),
+    device: &Device,
+) -> Result<serde_json::Value, Refusal> {
+    if iters == 0 || steps == 0 {
+        return Err(usage("--iters and --steps must be at least 1"));
+    }
+    let open = || {
+        let mut policy =
+            Policy::open(checkpoint, device, &OpenOptions::default()).map_err(|e| Refusal {
+                message: e.to_string(),
+                status: 1,
+            })?;
+        match preset {
+            "checkpoint" => {}
+            "mid" => {
+                let config = mid_size();
+                policy.trained.model = config.init(device);
+                policy.trained.model_config = config.clone();
+                policy.builder.config = config;
+            }
+            other => {
+                return Err(usage(format!(
+                    "--preset {other}: expected checkpoint or mid"
+                )));
+            }
+        }
+        Ok(policy)
+    };
+    let (served, local) = (open()?, open()?);
+    let shape = local.trained.model_config.shape.clone();
+    let timing =
+        serve_latency(served, &local, (steps, warmup, iters), device).map_err(|e| Refusal {
+            message: e,
+            status: 1,
+        })?;
+    Ok(serde_json::json!({
+        "model": preset,
+        "checkpoint": checkpoint.display().to_string(),
+        "sampler_steps": steps,
+        "shape": shape,
         "timing": timing,
     }))
 }

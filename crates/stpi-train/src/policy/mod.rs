@@ -4,9 +4,11 @@
 //! captions are teacher-forced in training, "decoded greedily at inference") and the inverse of
 //! the action normalisation (SPEC §3.9).
 //!
-//! Its two uses: [`rollout`], the paper's rolling-horizon execution over one episode
-//! (`stpi-infer`), and [`metrics`], the figures over a dataset (`stpi-eval`).
+//! One plan from one window is [`act`]; its uses: [`rollout`], the paper's rolling-horizon execution over one episode
+//! (`stpi-infer`), [`metrics`], the figures over a dataset (`stpi-eval`), and live windows
+//! ([`act::LiveWindow`], `stpi-serve`).
 
+pub mod act;
 pub mod metrics;
 pub mod rollout;
 

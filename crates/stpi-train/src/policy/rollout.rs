@@ -17,15 +17,15 @@ use serde::Serialize;
 use stpi_data::actions::{ACTION_REAL_DIM, ActionChunk, action_at};
 use stpi_data::episode::Episode;
 use stpi_data::error::EpisodeKey;
-use stpi_data::loader::{Batch, Cursor, LoadedSample, load_window};
-use stpi_data::normalize::DimStats;
+use stpi_data::loader::{LoadedSample, load_window};
 use stpi_data::sample::{PromptTarget, Sample, SampleConfig, assemble, current_subtask};
 use stpi_data::sidecar::Subtask;
 use stpi_data::source::EpisodeSource;
-use stpi_model::flow::sample_actions;
 use stpi_plot::{Path3, PlotError, plot_paths, write_png};
 
-use super::{Decoded, Policy, decode_greedy, to_vec};
+use super::Policy;
+pub use super::act::PromptReport;
+use super::act::act;
 use crate::error::TrainError;
 
 #[derive(Clone, Debug)]
@@ -54,24 +54,6 @@ pub enum Replanned {
     ChunkUsed,
     /// The recording has no further frame.
     EpisodeEnd,
-}
-
-/// Prompt k of one plan, as the model predicts it.
-#[derive(Clone, Debug, Serialize)]
-pub struct PromptReport {
-    pub k: usize,
-    /// The greedily decoded caption, special tokens dropped.
-    pub caption: String,
-    /// The decoded token ids, EOS included when reached.
-    pub tokens: Vec<u32>,
-    /// Whether decoding reached EOS within the caption slots.
-    pub ended: bool,
-    /// Box centre in metres.
-    pub center: [f32; 3],
-    /// Box size in metres.
-    pub size: [f32; 3],
-    /// Remaining duration of the sub-task (k = 0) or its full duration (k > 0), seconds.
-    pub duration_s: f32,
 }
 
 /// Prompt k's training target at the same frame, where the sidecar has one.
@@ -152,7 +134,8 @@ pub fn rollout(
     if options.steps == 0 {
         return Err(TrainError::Zero { option: "steps" });
     }
-    let stats = policy.action_stats()?;
+    // Refused before any frame is decoded.
+    policy.action_stats()?;
     let source = policy.episode_source(options.source)?;
     let source_path = policy.sources()[options.source].path().to_path_buf();
     let episode = robot_episode(&source, options, &source_path)?;
@@ -171,7 +154,6 @@ pub fn rollout(
 
     let planner = Planner {
         policy,
-        stats,
         episode: &episode,
         subtasks,
         options,
@@ -246,7 +228,6 @@ fn robot_episode(
 /// What one plan needs beyond its frame: the policy, the episode and the run's options.
 struct Planner<'a> {
     policy: &'a Policy,
-    stats: &'a DimStats,
     episode: &'a Episode,
     subtasks: &'a [Subtask],
     options: &'a RolloutOptions,
@@ -262,8 +243,8 @@ struct Planned {
 }
 
 impl Planner<'_> {
-    /// The plan made at frame `t` as re-plan `index`: the K prompts decoded greedily, the
-    /// recorded targets at `t`, and the H-step chunk sampled and denormalised.
+    /// The plan made at frame `t` as re-plan `index`: the recorded targets at `t`, and the
+    /// plan of the window the loader observes there.
     fn plan(&self, t: usize, index: usize) -> Result<Planned, TrainError> {
         let policy = self.policy;
         let sample_config = policy.sample_config();
@@ -272,72 +253,19 @@ impl Planner<'_> {
             load_window(self.episode, &sample_config.window_frames(t), &loader)?;
         let sample = observed_sample(self.episode, self.subtasks, t, &sample_config)?;
         let targets = target_reports(&sample.prompts);
-        let batch = Batch {
-            samples: vec![LoadedSample {
-                sample,
-                source: self.options.source,
-                images,
-                view_mask,
-            }],
-            cursor: Cursor::default(),
+        let loaded = LoadedSample {
+            sample,
+            source: self.options.source,
+            images,
+            view_mask,
         };
-        let batch = policy.builder.build(&batch, self.device)?;
-        let tokenizer = &policy.builder.tokenizer;
-        let decoded = decode_greedy(
-            policy.model(),
-            &batch.observations,
-            &batch.text,
-            tokenizer.eos,
-            tokenizer.pad,
-        );
-        let prompts = self.prompt_reports(&decoded)?;
         let seed = self.options.seed.wrapping_add(index as u64);
-        let normalised = to_vec(sample_actions(
-            policy.model(),
-            &decoded.plan,
-            self.options.steps,
-            seed,
-        ));
-        let chunk = normalised
-            .chunks_exact(sample_config.action_dim)
-            .map(|row| {
-                let mut row = row.to_vec();
-                policy.denormalize(self.stats, &mut row);
-                row
-            })
-            .collect();
+        let acted = act(policy, loaded, self.options.steps, seed, self.device)?;
         Ok(Planned {
-            prompts,
+            prompts: acted.prompts,
             targets,
-            chunk,
+            chunk: acted.chunk,
         })
-    }
-
-    /// The K decoded prompts with their captions as text.
-    fn prompt_reports(&self, decoded: &Decoded) -> stpi_data::Result<Vec<PromptReport>> {
-        let shape = &self.policy.trained.model_config.shape;
-        let c = shape.caption_tokens;
-        (0..shape.prompts)
-            .map(|p| {
-                let slot = p * c..(p + 1) * c;
-                let tokens: Vec<u32> = decoded.ids[slot.clone()]
-                    .iter()
-                    .zip(&decoded.valid[slot])
-                    .filter(|(_, v)| **v)
-                    .map(|(&id, _)| id)
-                    .collect();
-                let s = &decoded.spatial[p * 6..p * 6 + 6];
-                Ok(PromptReport {
-                    k: p,
-                    caption: self.policy.builder.tokenizer.decode(&tokens)?,
-                    tokens,
-                    ended: decoded.ended[p],
-                    center: [s[0], s[1], s[2]],
-                    size: [s[3], s[4], s[5]],
-                    duration_s: decoded.temporal[p],
-                })
-            })
-            .collect()
     }
 }
 
