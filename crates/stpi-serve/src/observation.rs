@@ -265,3 +265,86 @@ fn scalar(value: &Value) -> Option<f64> {
         _ => None,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numpy::{f32_array, map};
+
+    fn u8_array(data: Vec<u8>, shape: &[u64]) -> Value {
+        let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
+        Value::Map(vec![
+            (key("__ndarray__"), Value::Boolean(true)),
+            (key("data"), Value::Binary(data)),
+            (key("dtype"), Value::from("|u1")),
+            (
+                key("shape"),
+                Value::Array(shape.iter().map(|&d| Value::from(d)).collect()),
+            ),
+        ])
+    }
+
+    fn decode(image: Value, state: Value) -> Result<Observed, RequestError> {
+        let Value::Map(m) = map(vec![
+            ("observation/image", image),
+            ("observation/state", state),
+            ("prompt", Value::from("go")),
+        ]) else {
+            unreachable!()
+        };
+        Mapping::libero().fit_views(1).0.decode(&m)
+    }
+
+    #[test]
+    fn channels_first_last_and_float_images_decode_alike() {
+        // 1×2 pixels: (10, 20, 30), (40, 50, 60).
+        let hwc = u8_array(vec![10, 20, 30, 40, 50, 60], &[1, 2, 3]);
+        let chw = u8_array(vec![10, 40, 20, 50, 30, 60], &[3, 1, 2]);
+        let floats: Vec<f32> = [10, 20, 30, 40, 50, 60].map(|v| v as f32 / 255.0).to_vec();
+        let float = f32_array(&floats, &[1, 2, 3]);
+        let state = f32_array(&[1.0, 2.0], &[2]);
+        let images: Vec<RgbImage> = [hwc, chw, float]
+            .into_iter()
+            .map(|i| decode(i, state.clone()).unwrap().views.remove(0))
+            .collect();
+        assert_eq!((images[0].width, images[0].height), (2, 1));
+        assert_eq!(images[0].data, vec![10, 20, 30, 40, 50, 60]);
+        assert!(images.iter().all(|i| *i == images[0]));
+        let observed = decode(u8_array(vec![0; 3], &[1, 1, 3]), state).unwrap();
+        assert_eq!(observed.state, Some(vec![1.0, 2.0]));
+        let bright = f32_array(&[2.0, 0.0, 0.0], &[1, 1, 3]);
+        let err = decode(bright, Value::from(1.0)).unwrap_err().to_string();
+        assert!(
+            err.contains("float pixel values in [0, 1], found 2"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn mapping_files_refuse_unknown_keys_and_empty_views() {
+        let dir = std::env::temp_dir().join(format!("stpi-serve-mapping-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("m.toml");
+        std::fs::write(
+            &file,
+            "views = [\"a\"]\nstate = [\"s\"]\ntimestamp = \"t\"\n",
+        )
+        .unwrap();
+        let m = Mapping::resolve(file.to_str().unwrap()).unwrap();
+        assert_eq!(
+            (m.views, m.instruction, m.timestamp),
+            (vec!["a".into()], "prompt".into(), Some("t".into()))
+        );
+        std::fs::write(&file, "views = [\"a\"]\nview = \"b\"\n").unwrap();
+        let err = Mapping::resolve(file.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("m.toml") && err.contains("view"), "{err}");
+        std::fs::write(&file, "views = []\n").unwrap();
+        let err = Mapping::resolve(file.to_str().unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`views` is empty"), "{err}");
+        assert_eq!(Mapping::resolve("droid").unwrap().state.len(), 2);
+    }
+}
