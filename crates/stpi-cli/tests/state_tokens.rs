@@ -6,8 +6,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
+use burn::tensor::Device;
 use stpi_data::normalize::NormStats;
 use stpi_train::checkpoint;
+use stpi_train::policy::act::{LiveFrame, LiveWindow};
+use stpi_train::policy::{OpenOptions, Policy};
+use stpi_train::precision::Precision;
 
 mod support;
 
@@ -71,7 +75,42 @@ fn a_state_token_run_trains_and_resumes_exactly() {
     assert!(out.status.success(), "{}", text(&out));
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
     assert!(!r["plans"].as_array().unwrap().is_empty(), "{r}");
+    live_windows_carry_the_state(&straight);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// What `stpi-serve` hands the policy: a live window's state is read (another state, other
+/// actions), and one of the wrong length, or none, is refused with the length expected.
+fn live_windows_carry_the_state(run: &Path) {
+    let device = Device::flex();
+    let options = OpenOptions {
+        root: Some(root()),
+        default_precision: Precision::F32,
+        ..OpenOptions::default()
+    };
+    let policy = Policy::open(run, &device, &options).unwrap();
+    let window = |state: Option<Vec<f32>>| LiveWindow {
+        instruction: "pick up the cube".into(),
+        frames: vec![LiveFrame {
+            time_s: 0.0,
+            views: vec![None; policy.views()],
+        }],
+        state,
+    };
+    let act = |state| policy.act_live(&window(state), 2, 7, &device);
+    let chunk = |state: Vec<f32>| act(Some(state)).unwrap().chunk;
+    assert_ne!(
+        chunk(vec![0.0; 8]),
+        chunk(vec![0.5; 8]),
+        "the state is not read"
+    );
+    for wrong in [Some(vec![0.0; 4]), None] {
+        let e = act(wrong)
+            .err()
+            .expect("a wrong state is refused")
+            .to_string();
+        assert!(e.contains("a state of 8 values"), "{e}");
+    }
 }
 
 #[test]

@@ -162,6 +162,7 @@ impl Policy {
                 found: frame.views.len(),
             });
         }
+        let state = self.live_state(window)?;
         let missing = config.window - window.frames.len();
         let frames: Vec<&LiveFrame> = std::iter::repeat_n(&window.frames[0], missing)
             .chain(&window.frames)
@@ -187,6 +188,7 @@ impl Policy {
                 .collect(),
             prompts: vec![PromptTarget::padding(); config.prompts],
             actions: ActionChunk::empty(config.horizon, config.action_dim),
+            state,
         };
         let loaded = LoadedSample {
             sample,
@@ -195,5 +197,25 @@ impl Policy {
             view_mask: current.views.iter().map(Option::is_some).collect(),
         };
         act(self, loaded, steps, seed, device)
+    }
+
+    /// The state a checkpoint trained with `[model] state = "tokens"` reads, of the length its
+    /// statistics have; empty for one that reads none, whatever the client sent.
+    fn live_state(&self, window: &LiveWindow) -> Result<Vec<f64>, TrainError> {
+        let Some(stats) = &self.builder.state_stats else {
+            return Ok(Vec::new());
+        };
+        match &window.state {
+            Some(state) if state.len() == stats.mean.len() => {
+                Ok(state.iter().map(|&v| f64::from(v)).collect())
+            }
+            state => Err(TrainError::LiveWindow {
+                expected: format!(
+                    "a state of {} values (the checkpoint reads the robot state)",
+                    stats.mean.len()
+                ),
+                found: state.as_ref().map_or(0, Vec::len),
+            }),
+        }
     }
 }
