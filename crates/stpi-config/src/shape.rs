@@ -60,7 +60,13 @@ impl Preset {
 /// The `[model]` keys that do not change a sample's shape: the paper's ablation switches and
 /// M, the semantic queries per prompt. The trainer reads and checks them; [`ModelShape`] is
 /// read with them taken out, so that any other key is still an error.
-pub const MODEL_SWITCHES: [&str; 4] = ["prompt_mask", "observation", "generators", "semantic"];
+pub const MODEL_SWITCHES: [&str; 5] = [
+    "prompt_mask",
+    "observation",
+    "generators",
+    "semantic",
+    "decomposition",
+];
 
 /// A training config's `[model]` table, as far as the sample shape goes.
 #[derive(Clone, Debug, PartialEq, Deserialize)]

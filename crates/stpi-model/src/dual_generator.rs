@@ -1,7 +1,9 @@
 //! ST-AE's dual generator (SPEC §3.7): one expert, two masks. The spatial generator sees
 //! f_4D, s_1 and x_1 with bidirectional attention among the action tokens; the temporal one sees
 //! f_4D, s_1 and τ_1 with causal attention among them. Their velocities are fused as
-//! v = α v_t + (1 − α) v_s with α = τ.
+//! v = α v_t + (1 − α) v_s with α = τ. The framework ablation's `full` pass replaces both with
+//! one standard full-attention pass over what either generator reads (README, "The model at a
+//! glance").
 
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -13,9 +15,12 @@ use crate::prompts::{SequenceLayout, Slot};
 pub enum Generator {
     Spatial,
     Temporal,
+    /// The framework ablation's standard policy: f_4D, s_1, x_1 and τ_1, bidirectional.
+    Full,
 }
 
-/// Which passes run (the paper's generator ablation): both fused, or one alone (α ignored).
+/// Which passes run (the paper's generator ablation): both fused, or one alone (α ignored);
+/// `full` is the framework ablation's "no ST-AE" (one full-attention pass, α ignored).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Generators {
@@ -23,6 +28,7 @@ pub enum Generators {
     Both,
     Spatial,
     Temporal,
+    Full,
 }
 
 impl Generators {
@@ -31,6 +37,7 @@ impl Generators {
             Generators::Both => &[Generator::Spatial, Generator::Temporal],
             Generators::Spatial => &[Generator::Spatial],
             Generators::Temporal => &[Generator::Temporal],
+            Generators::Full => &[Generator::Full],
         }
     }
 }
@@ -42,16 +49,24 @@ impl Generator {
         match slot {
             Slot::Observation(_) => true,
             Slot::Semantic { prompt: 0, .. } => true,
-            Slot::Spatial(0) => self == Generator::Spatial,
-            Slot::Temporal(0) => self == Generator::Temporal,
+            Slot::Spatial(0) => self != Generator::Temporal,
+            Slot::Temporal(0) => self != Generator::Spatial,
             _ => false,
         }
+    }
+
+    /// [`Self::reads`] for slot `index` of `layout`. Without prompt blocks (`decomposition =
+    /// false`) nothing carries the instruction to the expert, so it reads it directly, as
+    /// π0.5's suffix does.
+    fn reads_in(self, layout: &SequenceLayout, index: usize) -> bool {
+        let slot = layout.slot(index);
+        self.reads(slot) || (layout.prompts == 0 && matches!(slot, Slot::Instruction(_)))
     }
 
     /// Whether action step `q` may attend action step `k`.
     pub fn action_sees(self, q: usize, k: usize) -> bool {
         match self {
-            Generator::Spatial => true,
+            Generator::Spatial | Generator::Full => true,
             Generator::Temporal => k <= q,
         }
     }
@@ -68,7 +83,7 @@ impl Generator {
         device: &Device,
     ) -> Tensor<3, Bool> {
         let len = layout.len();
-        let reads: Vec<bool> = (0..len).map(|i| self.reads(layout.slot(i))).collect();
+        let reads: Vec<bool> = (0..len).map(|i| self.reads_in(layout, i)).collect();
         let mut visible = Vec::with_capacity(batch * horizon * (len + horizon));
         for b in 0..batch {
             let valid =
@@ -134,6 +149,27 @@ mod tests {
             rows(Generator::Temporal),
             ["1001101000000100", "1001101000000110", "1001101000000111"]
         );
+        assert_eq!(
+            rows(Generator::Full),
+            ["1001111000000111", "1001111000000111", "1001111000000111"]
+        );
+    }
+
+    #[test]
+    fn without_prompt_blocks_the_expert_reads_the_instruction() {
+        let layout = SequenceLayout {
+            prompts: 0,
+            ..LAYOUT
+        };
+        let device = Device::default();
+        for generator in [Generator::Spatial, Generator::Temporal, Generator::Full] {
+            let mask = generator.visibility(&layout, &[true, false, true], 1, 2, &device);
+            let values: Vec<i64> = mask.int().into_data().iter::<i64>().collect();
+            // o o i | a a: the padded observation token stays hidden.
+            let causal = generator == Generator::Temporal;
+            let second = if causal { 0 } else { 1 };
+            assert_eq!(values, [1, 0, 1, 1, second, 1, 0, 1, 1, 1], "{generator:?}");
+        }
     }
 
     #[test]

@@ -63,6 +63,18 @@ pub struct StPiConfig {
     pub observation: Observation,
     #[serde(default)]
     pub generators: Generators,
+    /// The framework ablation's "no decomposition" when false: no action prompts, no captions,
+    /// no heads; the expert reads f_4D and the instruction directly, as π0.5's does.
+    #[serde(default = "decomposed", skip_serializing_if = "is_decomposed")]
+    pub decomposition: bool,
+}
+
+fn decomposed() -> bool {
+    true
+}
+
+fn is_decomposed(decomposition: &bool) -> bool {
+    *decomposition
 }
 
 impl StPiConfig {
@@ -93,6 +105,7 @@ impl StPiConfig {
             prompt_mask: PromptMask::Causal,
             observation: Observation::FourD,
             generators: Generators::Both,
+            decomposition: true,
         }
     }
 
@@ -126,6 +139,7 @@ impl StPiConfig {
             prompt_mask: PromptMask::Causal,
             observation: Observation::FourD,
             generators: Generators::Both,
+            decomposition: true,
         }
     }
 
@@ -154,11 +168,17 @@ impl StPiConfig {
         self.shape.views * (tokens + history * pooled)
     }
 
+    /// The VLM sequence; without decomposition it is the prefix alone (K prompt targets may
+    /// still come with the data, but no block plans them).
     pub fn layout(&self) -> SequenceLayout {
         SequenceLayout {
             observation: self.observation_tokens(),
             instruction: self.shape.instruction_tokens,
-            prompts: self.shape.prompts,
+            prompts: if self.decomposition {
+                self.shape.prompts
+            } else {
+                0
+            },
             semantic: self.shape.semantic,
             caption: self.shape.caption_tokens,
         }
@@ -240,11 +260,13 @@ impl StPiConfig {
             }
             .init(device),
             llm: self.llm.init(device),
-            prompts: Prompts::new(self.shape.prompts, self.shape.semantic, width, device),
-            heads: Heads {
+            prompts: self
+                .decomposition
+                .then(|| Prompts::new(self.shape.prompts, self.shape.semantic, width, device)),
+            heads: self.decomposition.then(|| Heads {
                 spatial: RegressionHeadConfig::spatial(width).init(device),
                 temporal: RegressionHeadConfig::temporal(width).init(device),
-            },
+            }),
             expert: self.expert.init(device),
             action_io: ActionIo {
                 action_in_proj: LinearConfig::new(self.action_dim, expert).init(device),
@@ -279,8 +301,9 @@ pub struct StPi {
     pub time_encoder: TimeEncoder,
     pub fusion: Fusion,
     pub llm: Gemma,
-    pub prompts: Prompts,
-    pub heads: Heads,
+    /// Absent without decomposition (`decomposition = false`), and so are the heads.
+    pub prompts: Option<Prompts>,
+    pub heads: Option<Heads>,
     pub expert: Gemma,
     pub action_io: ActionIo,
     #[module(skip)]
@@ -336,6 +359,20 @@ pub struct PlanReadout {
     pub spatial: Tensor<3>,
     /// [batch, K]: remaining duration in seconds.
     pub temporal: Tensor<2>,
+}
+
+impl PlanReadout {
+    /// The boxes as reported (inference, evaluation): sizes below 0 m become 0, a degenerate box
+    /// at the predicted centre. The head regresses sizes unconstrained, as the paper's L1 on
+    /// x_k does, so the losses read [`Self::spatial`] and a negative size still gets the
+    /// gradient that makes it positive; a trained head predicts positive sizes anyway.
+    ///
+    /// Returns [batch, K, 6] like `spatial`.
+    pub fn reported_boxes(&self) -> Tensor<3> {
+        let centre = self.spatial.clone().narrow(2, 0, 3);
+        let size = self.spatial.clone().narrow(2, 3, 3).clamp_min(0.0);
+        Tensor::cat(vec![centre, size], 2)
+    }
 }
 
 impl StPi {
@@ -399,17 +436,19 @@ impl StPi {
         let layout = self.config.layout();
         let device = text.instruction_ids.device();
         let [batch, prompts, caption] = text.caption_ids.dims();
-        let x = Tensor::cat(
-            vec![
-                self.encode_observation(obs),
-                self.llm.embed(text.instruction_ids).cast(self.compute),
-                self.prompts.blocks(batch).cast(self.compute),
+        let mut parts = vec![
+            self.encode_observation(obs),
+            self.llm.embed(text.instruction_ids).cast(self.compute),
+        ];
+        if let Some(blocks) = &self.prompts {
+            parts.push(blocks.blocks(batch).cast(self.compute));
+            parts.push(
                 self.llm
                     .embed(text.caption_ids.reshape([batch, prompts * caption]))
                     .cast(self.compute),
-            ],
-            1,
-        );
+            );
+        }
+        let x = Tensor::cat(parts, 1);
         let validity = Validity {
             prefix_valid: &text.prefix_valid,
             caption_valid: &text.caption_valid,
@@ -434,12 +473,21 @@ impl StPi {
     }
 
     /// Caption logits and head outputs read off a plan (SPEC §3.6): caption k token 1 is
-    /// predicted from s_k,M, token i + 1 from caption token i.
+    /// predicted from s_k,M, token i + 1 from caption token i. Without decomposition there is
+    /// nothing to read: every readout has zero prompts.
     pub fn readout(&self, plan: &Plan) -> PlanReadout {
         let layout = self.config.layout();
         let device = plan.hidden.device();
         let batch = plan.hidden.dims()[0];
         let (k, c) = (layout.prompts, layout.caption);
+        let vocab = self.llm.config.vocab_size.unwrap_or(0);
+        let Some(heads) = &self.heads else {
+            return PlanReadout {
+                caption_logits: Tensor::zeros([batch, 0, c, vocab], &device),
+                spatial: Tensor::zeros([batch, 0, 6], &device),
+                temporal: Tensor::zeros([batch, 0], &device),
+            };
+        };
         let predictors: Vec<i64> = (0..k)
             .flat_map(|p| {
                 let first = layout.semantic_index(p, layout.semantic - 1);
@@ -453,21 +501,18 @@ impl StPi {
             plan.hidden.clone().select(1, indices)
         };
         let caption_hidden = pick(predictors);
-        let vocab = self.llm.config.vocab_size.unwrap_or(0);
         let caption_logits = self
             .llm
             .logits(caption_hidden)
             .cast(FloatDType::F32)
             .reshape([batch, k, c, vocab]);
-        let spatial = self
-            .heads
+        let spatial = heads
             .spatial
             .forward(pick(
                 (0..k).map(|p| layout.spatial_index(p) as i64).collect(),
             ))
             .cast(FloatDType::F32);
-        let temporal = self
-            .heads
+        let temporal = heads
             .temporal
             .forward(pick(
                 (0..k).map(|p| layout.temporal_index(p) as i64).collect(),
@@ -493,10 +538,16 @@ impl StPi {
         let device = noisy.device();
         let [batch, horizon, _] = noisy.dims();
         let len = layout.len();
-        // Actions sit right after x_1/τ_1, the prompt they execute.
+        // Actions sit right after x_1/τ_1, the prompt they execute, or after the last valid
+        // prefix token without prompts (padding holds its predecessor's position).
+        let last = if layout.prompts == 0 {
+            layout.prefix_len() - 1
+        } else {
+            layout.spatial_index(0)
+        };
         let start: Vec<i64> = (0..batch)
             .flat_map(|b| {
-                let after = plan.attention.host_positions[b * len + layout.spatial_index(0)] + 1;
+                let after = plan.attention.host_positions[b * len + last] + 1;
                 (0..horizon as i64).map(move |h| after + h)
             })
             .collect();

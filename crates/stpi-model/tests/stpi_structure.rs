@@ -92,7 +92,8 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
 
     let a = base.plan(&obs, text.clone()).hidden;
     let mut changed = base.clone();
-    changed.prompts.semantic = perturb(&changed.prompts.semantic, 1, 0); // the last block's queries
+    changed.prompts.as_mut().unwrap().semantic =
+        perturb(&changed.prompts.as_ref().unwrap().semantic, 1, 0); // the last block's queries
     let b = changed.plan(&obs, text.clone()).hidden;
     let (s0, l0) = block(0);
     let (s1, l1) = block(1);
@@ -112,7 +113,7 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
         let mut m = base.clone();
         m.config.prompt_mask = mode;
         let a = m.plan(&obs, text.clone()).hidden;
-        m.prompts.semantic = perturb(&m.prompts.semantic, 1, 0);
+        m.prompts.as_mut().unwrap().semantic = perturb(&m.prompts.as_ref().unwrap().semantic, 1, 0);
         let b = m.plan(&obs, text.clone()).hidden;
         assert_eq!(
             differs(&rows(&a, s0, l0), &rows(&b, s0, l0)),
@@ -190,11 +191,15 @@ fn generators_read_only_their_own_prompt_token() {
         let mut hidden = m.clone();
         let mut seen = m.clone();
         if hidden_from == "temporal" {
-            hidden.prompts.temporal = perturb(&hidden.prompts.temporal, 0, 0);
-            seen.prompts.spatial = perturb(&seen.prompts.spatial, 0, 0);
+            hidden.prompts.as_mut().unwrap().temporal =
+                perturb(&hidden.prompts.as_ref().unwrap().temporal, 0, 0);
+            seen.prompts.as_mut().unwrap().spatial =
+                perturb(&seen.prompts.as_ref().unwrap().spatial, 0, 0);
         } else {
-            hidden.prompts.spatial = perturb(&hidden.prompts.spatial, 0, 0);
-            seen.prompts.temporal = perturb(&seen.prompts.temporal, 0, 0);
+            hidden.prompts.as_mut().unwrap().spatial =
+                perturb(&hidden.prompts.as_ref().unwrap().spatial, 0, 0);
+            seen.prompts.as_mut().unwrap().temporal =
+                perturb(&seen.prompts.as_ref().unwrap().temporal, 0, 0);
         }
         assert_eq!(
             a,

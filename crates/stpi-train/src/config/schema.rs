@@ -81,6 +81,8 @@ pub struct ModelConfig {
     pub prompt_mask: Option<PromptMask>,
     pub observation: Option<Observation>,
     pub generators: Option<Generators>,
+    /// `false`: the framework ablation's "no decomposition" (no action prompts; stage 3 only).
+    pub decomposition: Option<bool>,
     /// K, prompts planned at once.
     pub prompts: Option<usize>,
     /// W, frames in the observation window.
@@ -264,6 +266,9 @@ pub fn model_config(m: &ModelConfig) -> StPiConfig {
     }
     if let Some(generators) = m.generators {
         config.generators = generators;
+    }
+    if let Some(decomposition) = m.decomposition {
+        config.decomposition = decomposition;
     }
     let shape = &mut config.shape;
     for (slot, value) in [

@@ -186,6 +186,7 @@ impl LoadedConfig {
         if let Some(reduction) = o.reduction {
             loss.reduction = reduction;
         }
+        let trainable = self.without_decomposition(i, recipe, p, trainable, &mut loss)?;
         loss.validate()
             .map_err(|e| self.error(&at("loss"), e.to_string()))?;
         let vlm = loss.vlm * (loss.lm + loss.spatial + loss.temporal);
@@ -198,6 +199,56 @@ impl LoadedConfig {
             trainable,
             loss,
         })
+    }
+
+    /// Under `model.decomposition = false` there are no prompts, captions or heads: only
+    /// recipe 3 has a loss left (flow matching), its VLM terms cannot exist and are dropped
+    /// (logged as absent), and so are the groups that have no parameters. A term asked for
+    /// explicitly is an error rather than silently dropped.
+    fn without_decomposition(
+        &self,
+        i: usize,
+        recipe: Stage,
+        p: &PhaseConfig,
+        trainable: Vec<Group>,
+        loss: &mut LossWeights,
+    ) -> Result<Vec<Group>, ConfigError> {
+        if self.config.model.decomposition != Some(false) {
+            return Ok(trainable);
+        }
+        if recipe != Stage::RoboticFineTuning {
+            return Err(self.error(
+                &format!("phases[{i}].recipe"),
+                format!(
+                    "recipe {recipe} supervises only action prompts, which model.decomposition                      = false removes; this variant trains with recipe 3 (flow matching) alone"
+                ),
+            ));
+        }
+        let o = &p.loss;
+        for (term, value) in [
+            ("lm", o.lm),
+            ("spatial", o.spatial),
+            ("temporal", o.temporal),
+        ] {
+            if value.is_some_and(|v| v != 0.0) {
+                return Err(self.error(
+                    &format!("phases[{i}].loss.{term}"),
+                    "0 or absent: model.decomposition = false has no captions, boxes or                      durations to supervise",
+                ));
+            }
+        }
+        (loss.lm, loss.spatial, loss.temporal) = (0.0, 0.0, 0.0);
+        let absent = [
+            Group::PromptsSemantic,
+            Group::PromptsSpatial,
+            Group::PromptsTemporal,
+            Group::HeadsSpatial,
+            Group::HeadsTemporal,
+        ];
+        Ok(trainable
+            .into_iter()
+            .filter(|g| !absent.contains(g))
+            .collect())
     }
 
     /// Range checks that serde cannot express: the optimizer's, then the run's, then the data's

@@ -258,7 +258,7 @@ pub struct Decoded {
     pub valid: Vec<bool>,
     /// [batch · K]: whether the caption ended with EOS within its slots.
     pub ended: Vec<bool>,
-    /// [batch · K · 6]: box centre and size in metres.
+    /// [batch · K · 6]: box centre and size in metres, as reported (sizes ≥ 0).
     pub spatial: Vec<f32>,
     /// [batch · K]: remaining duration in seconds.
     pub temporal: Vec<f32>,
@@ -280,10 +280,11 @@ pub fn decode_greedy(
     let device = text.caption_ids.device();
     let mut ids = vec![pad; batch * k * c];
     let mut valid = vec![false; batch * k * c];
-    let mut ended = vec![false; batch * k];
+    // Without decomposition the model has no captions to decode: one pass for the plan.
+    let mut ended = vec![!model.config.decomposition; batch * k];
     let mut first: Option<(Plan, Vec<f32>, Vec<f32>)> = None;
     for i in 0..c {
-        if ended.iter().all(|&e| e) {
+        if i > 0 && ended.iter().all(|&e| e) {
             break;
         }
         let ids_i64: Vec<i64> = ids.iter().map(|&t| i64::from(t)).collect();
@@ -301,6 +302,7 @@ pub fn decode_greedy(
         // [b, K, C, vocab] → slot i → [b, K, 1, 1]
         let next: Vec<i64> = readout
             .caption_logits
+            .clone()
             .narrow(2, i, 1)
             .argmax(3)
             .into_data()
@@ -316,7 +318,8 @@ pub fn decode_greedy(
             ended[p] = token == eos;
         }
         if first.is_none() {
-            first = Some((plan, to_vec(readout.spatial), to_vec(readout.temporal)));
+            let boxes = to_vec(readout.reported_boxes());
+            first = Some((plan, boxes, to_vec(readout.temporal)));
         }
     }
     let (plan, spatial, temporal) = first.expect("caption_tokens ≥ 1 (validated)");

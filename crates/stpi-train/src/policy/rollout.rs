@@ -182,7 +182,11 @@ pub fn rollout(
     while execution.t + 1 < frames && options.max_replans.is_none_or(|m| plans.len() < m) {
         let frame = execution.t;
         let planned = planner.plan(frame, plans.len())?;
-        let duration = f64::from(planned.prompts[0].duration_s);
+        // Without decomposition no sub-task duration is predicted: the chunk runs out, as π0.5's.
+        let duration = planned
+            .prompts
+            .first()
+            .map_or(f64::INFINITY, |p| f64::from(p.duration_s));
         let (executed, replanned) = execution.run(&planned.chunk, duration);
         plans.push(PlanReport {
             index: plans.len(),
@@ -315,9 +319,10 @@ impl Planner<'_> {
 
     /// The K decoded prompts with their captions as text.
     fn prompt_reports(&self, decoded: &Decoded) -> stpi_data::Result<Vec<PromptReport>> {
-        let shape = &self.policy.trained.model_config.shape;
-        let c = shape.caption_tokens;
-        (0..shape.prompts)
+        let config = &self.policy.trained.model_config;
+        let c = config.shape.caption_tokens;
+        // Without decomposition there is no prompt to report.
+        (0..config.layout().prompts)
             .map(|p| {
                 let slot = p * c..(p + 1) * c;
                 let tokens: Vec<u32> = decoded.ids[slot.clone()]

@@ -219,6 +219,9 @@ fn measure_captions(
 ) {
     let shape = &policy.trained.model_config.shape;
     let (k, c) = (shape.prompts, shape.caption_tokens);
+    if !policy.trained.model_config.decomposition {
+        return; // no captions: the report's caption metrics stay absent
+    }
     // [b, K, C] targets, masks and argmaxes on the host.
     let target: Vec<i64> = mb
         .targets
@@ -263,7 +266,7 @@ fn measure_captions(
 /// The box and duration heads against their targets.
 fn measure_heads(mb: &ModelBatch, readout: &PlanReadout, sums: &mut Sums) {
     let t = &mb.targets;
-    let spatial = to_vec(readout.spatial.clone());
+    let spatial = to_vec(readout.reported_boxes());
     let spatial_target = to_vec(t.spatial.clone());
     let spatial_valid: Vec<bool> = t.spatial_mask.clone().into_data().iter::<bool>().collect();
     let prompts = spatial.len() / 6;
