@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Trains and evaluates the smoke-scale ablation grid of configs/ablations/ (prompt mask, K,
-# observation, generators) and writes a markdown table per ablation, laid out like the paper's
+# observation, generators, framework) and writes a markdown table per ablation, laid out like the paper's
 # ablation tables. The paper reports success rate and completion time, which need a simulator;
 # the table holds stpi-eval's offline figures instead (see `stpi-eval --help`).
 #
@@ -45,6 +45,8 @@ section "Prompt mask (high-level spatiotemporal attention)" mask-none mask-bidir
 section "Decomposition granularity K" k-1 k-2 k-3 k-4
 section "Observation modality" obs-2d obs-3d obs-4d
 section "Motion generators" gen-spatial gen-temporal gen-both
+section "Framework (ST-VLM decomposition × ST-AE)" framework-neither framework-no-stae \
+  framework-no-decomposition framework-full
 
 echo
 cat "$table"

@@ -618,14 +618,34 @@ fn ablation_configs_are_valid_and_set_their_switch() {
         let model = out.split("# model").nth(1).unwrap_or_default();
         let stem = path.file_stem().unwrap().to_str().unwrap();
         let want = match stem.split_once('-') {
-            Some(("mask", v)) => format!("prompt_mask = \"{v}\""),
-            Some(("obs", v)) => format!("observation = \"{v}\""),
-            Some(("gen", v)) => format!("generators = \"{v}\""),
-            Some(("k", v)) => format!("prompts = {v}"),
-            _ => panic!("{stem}: ablation configs are named mask-*, obs-*, gen-* or k-*"),
+            Some(("mask", v)) => vec![format!("prompt_mask = \"{v}\"")],
+            Some(("obs", v)) => vec![format!("observation = \"{v}\"")],
+            Some(("gen", v)) => vec![format!("generators = \"{v}\"")],
+            Some(("k", v)) => vec![format!("prompts = {v}")],
+            Some(("framework", v)) => framework_switches(v),
+            _ => panic!(
+                "{stem}: ablation configs are named mask-*, obs-*, gen-*, k-* or framework-*"
+            ),
         };
-        assert!(model.contains(&want), "{relative}: no `{want}` in\n{model}");
+        for want in want {
+            assert!(model.contains(&want), "{relative}: no `{want}` in\n{model}");
+        }
     }
+}
+
+/// The `[model]` lines a framework-ablation config (paper: "Effect of the Structured
+/// Spatiotemporal Framework") resolves to: decomposition on or off × ST-AE or one full pass.
+fn framework_switches(variant: &str) -> Vec<String> {
+    let (decomposition, generators) = match variant {
+        "full" => (None, "both"),
+        "no-stae" => (None, "full"),
+        "no-decomposition" => (Some("decomposition = false"), "both"),
+        "neither" => (Some("decomposition = false"), "full"),
+        other => panic!("framework-{other}: expected full, no-stae, no-decomposition or neither"),
+    };
+    let mut lines = vec![format!("generators = \"{generators}\"")];
+    lines.extend(decomposition.map(String::from));
+    lines
 }
 
 /// Point 7 of issue 17: a policy opened in bf16 holds half the f32 weight bytes, and its

@@ -220,7 +220,8 @@ impl LoadedConfig {
             return Err(self.error(
                 &format!("phases[{i}].recipe"),
                 format!(
-                    "recipe {recipe} supervises only action prompts, which model.decomposition                      = false removes; this variant trains with recipe 3 (flow matching) alone"
+                    "recipe {recipe} supervises only action prompts, which model.decomposition \
+                     = false removes; this variant trains with recipe 3 (flow matching) alone"
                 ),
             ));
         }
@@ -233,7 +234,8 @@ impl LoadedConfig {
             if value.is_some_and(|v| v != 0.0) {
                 return Err(self.error(
                     &format!("phases[{i}].loss.{term}"),
-                    "0 or absent: model.decomposition = false has no captions, boxes or                      durations to supervise",
+                    "0 or absent: model.decomposition = false has no captions, boxes or \
+                     durations to supervise",
                 ));
             }
         }
