@@ -53,10 +53,10 @@ pub fn parse_prompt_mask(s: &str) -> Result<PromptMask, String> {
         .map_err(|_| format!("`{s}`: expected none, bidirectional or causal"))
 }
 
-/// `--generators`: spatial, temporal or both.
+/// `--generators`: spatial, temporal, both or full.
 pub fn parse_generators(s: &str) -> Result<Generators, String> {
     serde_json::from_value(serde_json::Value::String(s.into()))
-        .map_err(|_| format!("`{s}`: expected spatial, temporal or both"))
+        .map_err(|_| format!("`{s}`: expected spatial, temporal, both or full"))
 }
 
 /// `--device-memory`: a size in bytes from `80GiB`, `96GB`, `80 GiB` or `1.5TB`: binary units

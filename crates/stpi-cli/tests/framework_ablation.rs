@@ -73,18 +73,11 @@ fn without_decomposition_stage_three_trains_flow_only_and_resumes_exactly() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// Stage 2's recipes supervise only prompts (captions, boxes, durations), so without
-/// decomposition they are refused at the phase's recipe, naming the switch.
-#[test]
-fn without_decomposition_the_prompt_stages_are_refused() {
-    let dir = scratch("framework", "refused");
-    let base = root().join("configs/smoke/stage2.toml");
-    let config = dir.join("stage2-flat.toml");
-    std::fs::write(
-        &config,
-        format!("include = {base:?}\n\n[model]\ndecomposition = false\n"),
-    )
-    .unwrap();
+/// `stpi-train --dry-run` on `base` with `extra` TOML on top; the error message it fails with.
+fn refusal(dir: &Path, base: &str, extra: &str) -> String {
+    let base = root().join(base);
+    let config = dir.join("variant.toml");
+    std::fs::write(&config, format!("include = {base:?}\n\n{extra}")).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_stpi-train"))
         .args(["--config", config.to_str().unwrap(), "--dry-run"])
         .current_dir(root())
@@ -92,8 +85,25 @@ fn without_decomposition_the_prompt_stages_are_refused() {
         .unwrap();
     let message = text(&out);
     assert!(!out.status.success(), "{message}");
+    message
+}
+
+/// Stage 2's recipes supervise only prompts (captions, boxes, durations), so without
+/// decomposition they are refused at the phase's recipe, naming the switch; so is a VLM loss
+/// term asked for explicitly in stage 3.
+#[test]
+fn without_decomposition_the_prompt_stages_and_terms_are_refused() {
+    let dir = scratch("framework", "refused");
+    let flat = "[model]\ndecomposition = false\n";
+    let message = refusal(&dir, "configs/smoke/stage2.toml", flat);
     assert!(
         message.contains("phases[0].recipe") && message.contains("model.decomposition = false"),
+        "{message}"
+    );
+    let phase = "[[phases]]\nrecipe = \"3\"\nsteps = 2\n[phases.loss]\nspatial = 5.0\n";
+    let message = refusal(&dir, CONFIG, phase);
+    assert!(
+        message.contains("phases[0].loss.spatial") && message.contains("decomposition = false"),
         "{message}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -41,6 +41,7 @@ fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
     let readout = model.readout(&plan);
     let argmax: Vec<i64> = readout
         .caption_logits
+        .clone()
         .argmax(3)
         .into_data()
         .iter::<i64>()
@@ -51,7 +52,7 @@ fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
         }
     }
     let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
-    assert!(close(&decoded.spatial, &to_vec(readout.spatial)));
+    assert!(close(&decoded.spatial, &to_vec(readout.reported_boxes())));
     assert!(close(&decoded.temporal, &to_vec(readout.temporal)));
     let a = to_vec(stpi_model::flow::sample_actions(
         &model,
