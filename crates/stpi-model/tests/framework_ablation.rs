@@ -97,6 +97,19 @@ fn other_instruction(text: &TextInputs, slot: usize) -> TextInputs {
     changed
 }
 
+/// `m` with prompt k's `token` (s: its semantic queries, x, τ) moved.
+fn bumped_prompt(m: &StPi, token: &str, k: usize) -> StPi {
+    let mut m = m.clone();
+    let mut p = m.prompts.take().expect("decomposition on");
+    match token {
+        "s" => p.semantic = bump(&p.semantic, k),
+        "x" => p.spatial = bump(&p.spatial, k),
+        _ => p.temporal = bump(&p.temporal, k),
+    }
+    m.prompts = Some(p);
+    m
+}
+
 #[test]
 fn the_full_pass_reads_f4d_and_the_first_prompt_and_nothing_else() {
     let device = Device::default();
@@ -109,76 +122,26 @@ fn the_full_pass_reads_f4d_and_the_first_prompt_and_nothing_else() {
     let (obs, text) = inputs(&config, &device);
     let noisy = noisy(&config, &device);
     let base = velocity(&m, &obs, &text, &noisy);
-    let prompts = |edit: &dyn Fn(&mut StPi)| {
-        let mut changed = m.clone();
-        edit(&mut changed);
-        velocity(&changed, &obs, &text, &noisy)
-    };
-    let p = |m: &mut StPi| m.prompts.take().unwrap();
-    let allowed = [
-        (
-            "s_1",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.semantic = bump(&q.semantic, 0);
-                m.prompts = Some(q);
-            }),
-        ),
-        (
-            "x_1",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.spatial = bump(&q.spatial, 0);
-                m.prompts = Some(q);
-            }),
-        ),
-        (
-            "τ_1",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.temporal = bump(&q.temporal, 0);
-                m.prompts = Some(q);
-            }),
-        ),
-    ];
-    for (token, v) in &allowed {
-        assert!(v[0] != base[0] && v[1] != base[1], "{token} is not read");
-    }
     let f_4d = velocity(&m, &other_pixels(&obs), &text, &noisy);
     assert!(f_4d[0] != base[0], "f_4D is not read");
     assert_eq!(f_4d[1], base[1], "sample 1 reads sample 0's f_4D");
-
-    let hidden = [
-        (
-            "s_2",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.semantic = bump(&q.semantic, 1);
-                m.prompts = Some(q);
-            }),
-        ),
-        (
-            "x_2",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.spatial = bump(&q.spatial, 1);
-                m.prompts = Some(q);
-            }),
-        ),
-        (
-            "τ_2",
-            prompts(&|m| {
-                let mut q = p(m);
-                q.temporal = bump(&q.temporal, 1);
-                m.prompts = Some(q);
-            }),
-        ),
-    ];
-    for (token, v) in hidden {
-        assert_eq!(v, base, "{token} (a later sub-task's prompt) is read");
+    for k in 0..2 {
+        for token in ["s", "x", "τ"] {
+            let v = velocity(&bumped_prompt(&m, token, k), &obs, &text, &noisy);
+            if k == 0 {
+                assert!(v[0] != base[0] && v[1] != base[1], "{token}_1 is not read");
+            } else {
+                assert_eq!(
+                    v,
+                    base,
+                    "{token}_{} (a later sub-task's prompt) is read",
+                    k + 1
+                );
+            }
+        }
     }
     let mut captions = text.clone();
-    captions.caption_ids = captions.caption_ids.clone() * 0 + 7;
+    captions.caption_ids = captions.caption_ids.ones_like() * 7;
     assert_eq!(
         velocity(&m, &obs, &captions, &noisy),
         base,
@@ -261,7 +224,7 @@ fn without_decomposition_there_are_no_prompts_and_the_expert_reads_f4d_and_the_i
             "{generators:?}: a padded instruction slot is read"
         );
         let mut captions = text.clone();
-        captions.caption_ids = captions.caption_ids.clone() * 0 + 7;
+        captions.caption_ids = captions.caption_ids.ones_like() * 7;
         assert_eq!(
             velocity(&m, &obs, &captions, &noisy),
             base,
