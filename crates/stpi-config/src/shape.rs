@@ -61,12 +61,13 @@ impl Preset {
 /// the semantic queries per prompt, and the instruction's token budget. The trainer reads and
 /// checks them; [`ModelShape`] is read with them taken out, so that any other key is still an
 /// error.
-pub const MODEL_SWITCHES: [&str; 5] = [
+pub const MODEL_SWITCHES: [&str; 6] = [
     "prompt_mask",
     "observation",
     "generators",
     "semantic",
     "max_text_tokens",
+    "decomposition",
 ];
 
 /// Whether the robot's proprioceptive state enters the model, and how (SPEC §3.5).

@@ -86,9 +86,10 @@ pub fn act(
 
 /// The K decoded prompts with their captions as text.
 fn prompt_reports(policy: &Policy, decoded: &Decoded) -> stpi_data::Result<Vec<PromptReport>> {
-    let shape = &policy.trained.model_config.shape;
-    let c = shape.caption_tokens;
-    (0..shape.prompts)
+    let config = &policy.trained.model_config;
+    let c = config.shape.caption_tokens;
+    // Without decomposition there is no prompt to report.
+    (0..config.layout().prompts)
         .map(|p| {
             let slot = p * c..(p + 1) * c;
             let tokens: Vec<u32> = decoded.ids[slot.clone()]

@@ -164,7 +164,11 @@ pub fn rollout(
     while execution.t + 1 < frames && options.max_replans.is_none_or(|m| plans.len() < m) {
         let frame = execution.t;
         let planned = planner.plan(frame, plans.len())?;
-        let duration = f64::from(planned.prompts[0].duration_s);
+        // Without decomposition no sub-task duration is predicted: the chunk runs out, as π0.5's.
+        let duration = planned
+            .prompts
+            .first()
+            .map_or(f64::INFINITY, |p| f64::from(p.duration_s));
         let (executed, replanned) = execution.run(&planned.chunk, duration);
         plans.push(PlanReport {
             index: plans.len(),
