@@ -58,24 +58,32 @@ impl Generator {
 
     /// The suffix mask over `[VLM sequence][H action tokens]`.
     ///
-    /// prefix_valid: [batch · layout.prefix_len()]. Returns [batch, horizon, layout.len() + horizon].
+    /// Steps padded past the sub-task end (SPEC §5.2) are never attended, like any padding: they
+    /// hold the normalised value of a raw 0, which inference never feeds, so the spatial pass
+    /// must not let valid steps read them. The temporal pass already cannot, since the valid
+    /// steps of a chunk come first.
+    ///
+    /// prefix_valid: [batch · layout.prefix_len()]; step_valid: [batch · horizon].
+    /// Returns [batch, horizon, layout.len() + horizon].
     pub fn visibility(
         self,
         layout: &SequenceLayout,
         prefix_valid: &[bool],
+        step_valid: &[bool],
         batch: usize,
-        horizon: usize,
         device: &Device,
     ) -> Tensor<3, Bool> {
         let len = layout.len();
+        let horizon = step_valid.len() / batch;
         let reads: Vec<bool> = (0..len).map(|i| self.reads(layout.slot(i))).collect();
         let mut visible = Vec::with_capacity(batch * horizon * (len + horizon));
         for b in 0..batch {
             let valid =
                 |i: usize| i >= layout.prefix_len() || prefix_valid[b * layout.prefix_len() + i];
+            let steps = &step_valid[b * horizon..(b + 1) * horizon];
             for q in 0..horizon {
                 visible.extend((0..len).map(|i| reads[i] && valid(i)));
-                visible.extend((0..horizon).map(|k| self.action_sees(q, k)));
+                visible.extend((0..horizon).map(|k| steps[k] && self.action_sees(q, k)));
             }
         }
         Tensor::from_data(
@@ -106,9 +114,9 @@ mod tests {
         caption: 1,
     };
 
-    fn rows(generator: Generator) -> Vec<String> {
+    fn rows(generator: Generator, steps: [bool; 3]) -> Vec<String> {
         let device = Device::default();
-        let mask = generator.visibility(&LAYOUT, &[true, false, true], 1, 3, &device);
+        let mask = generator.visibility(&LAYOUT, &[true, false, true], &steps, 1, &device);
         // Read as integers: a backend may store a bool as u32 (wgpu does).
         let values: Vec<bool> = mask
             .int()
@@ -127,12 +135,26 @@ mod tests {
         // Columns: o o i | s s x τ (k=1) | s s x τ (k=2) | c c | a a a. The second
         // observation token is padding; the instruction is never read by the expert.
         assert_eq!(
-            rows(Generator::Spatial),
+            rows(Generator::Spatial, [true; 3]),
             ["1001110000000111", "1001110000000111", "1001110000000111"]
         );
         assert_eq!(
-            rows(Generator::Temporal),
+            rows(Generator::Temporal, [true; 3]),
             ["1001101000000100", "1001101000000110", "1001101000000111"]
+        );
+    }
+
+    #[test]
+    fn a_padded_action_step_is_attended_by_no_pass() {
+        // The last step is padded past the sub-task end.
+        let steps = [true, true, false];
+        assert_eq!(
+            rows(Generator::Spatial, steps),
+            ["1001110000000110", "1001110000000110", "1001110000000110"]
+        );
+        assert_eq!(
+            rows(Generator::Temporal, steps),
+            ["1001101000000100", "1001101000000110", "1001101000000110"]
         );
     }
 

@@ -489,9 +489,29 @@ impl StPi {
     ///
     /// noisy: [batch, horizon, action_dim]; tau: one flow time per sample → [batch, horizon, action_dim]
     pub fn velocity(&self, plan: &Plan, noisy: Tensor<3>, tau: &[f32]) -> Tensor<3> {
+        let [batch, horizon, _] = noisy.dims();
+        self.padded_velocity(plan, noisy, tau, &vec![true; batch * horizon])
+    }
+
+    /// [`Self::velocity`] for a training chunk whose steps past the sub-task end are padding:
+    /// no pass attends them, so the valid steps' velocities do not depend on their content.
+    ///
+    /// step_valid: [batch · horizon], row-major, as the flow loss masks the steps.
+    pub fn padded_velocity(
+        &self,
+        plan: &Plan,
+        noisy: Tensor<3>,
+        tau: &[f32],
+        step_valid: &[bool],
+    ) -> Tensor<3> {
         let layout = self.config.layout();
         let device = noisy.device();
         let [batch, horizon, _] = noisy.dims();
+        assert_eq!(
+            step_valid.len(),
+            batch * horizon,
+            "one flag per action step"
+        );
         let len = layout.len();
         // Actions sit right after x_1/τ_1, the prompt they execute.
         let start: Vec<i64> = (0..batch)
@@ -519,7 +539,7 @@ impl StPi {
             .iter()
             .map(|generator| {
                 let visible =
-                    generator.visibility(&layout, &plan.prefix_valid, batch, horizon, &device);
+                    generator.visibility(&layout, &plan.prefix_valid, step_valid, batch, &device);
                 let mut out = joint_forward(
                     vec![ExpertTokens {
                         decoder: &self.expert,

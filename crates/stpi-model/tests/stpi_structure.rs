@@ -382,7 +382,13 @@ fn an_euler_step_from_tau_equals_openpis_step_from_one_minus_tau() {
             positions: Tensor::from_data(TensorData::new(positions, [BATCH, h]), &device),
             cond: Some(cond),
         }],
-        Generator::Spatial.visibility(&layout, &plan.prefix_valid, BATCH, h, &device),
+        Generator::Spatial.visibility(
+            &layout,
+            &plan.prefix_valid,
+            &vec![true; BATCH * h],
+            BATCH,
+            &device,
+        ),
         Some(&plan.cache),
     );
     let openpi = x + m.action_io.action_out_proj.forward(out.hidden[0].clone()) * (-1.0 / steps);

@@ -32,6 +32,13 @@ pub struct Targets {
     pub dim_mask: Tensor<1, Bool>,
 }
 
+impl Targets {
+    /// [batch · horizon]: which action steps are real, as the expert's padded pass reads them.
+    pub fn step_valid(&self) -> Vec<bool> {
+        self.step_mask.clone().into_data().iter::<bool>().collect()
+    }
+}
+
 #[derive(Clone)]
 pub struct ModelBatch {
     pub observations: Observations,

@@ -84,7 +84,7 @@ pub fn objective(
             noise,
             Tensor::from_floats(tau.as_slice(), &device),
         )?;
-        let velocity = model.velocity(&plan, pair.noisy_actions, &tau);
+        let velocity = model.padded_velocity(&plan, pair.noisy_actions, &tau, &t.step_valid());
         terms.flow = Some(flow_matching_loss(
             velocity,
             pair.velocity,

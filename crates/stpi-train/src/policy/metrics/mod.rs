@@ -327,7 +327,7 @@ fn measure_actions(
     let shape = &policy.trained.model_config;
     let (b, h, a) = (mb.samples, shape.shape.horizon, shape.action_dim);
     let t = &mb.targets;
-    let step_valid: Vec<bool> = t.step_mask.clone().into_data().iter::<bool>().collect();
+    let step_valid = t.step_valid();
     let dim_valid: Vec<bool> = t.dim_mask.clone().into_data().iter::<bool>().collect();
     let targets = to_vec(t.actions.clone());
     let tau = sample_flow_times(&mut ChaCha8Rng::seed_from_u64(draws.stream(1)), b);
@@ -337,7 +337,7 @@ fn measure_actions(
         noise,
         Tensor::from_floats(tau.as_slice(), device),
     )?;
-    let velocity = to_vec(model.velocity(plan, pair.noisy_actions, &tau));
+    let velocity = to_vec(model.padded_velocity(plan, pair.noisy_actions, &tau, &step_valid));
     let target_velocity = to_vec(pair.velocity);
     let sampled = to_vec(sample_actions(model, plan, draws.steps, draws.stream(3)));
     for s in 0..b {
