@@ -1,6 +1,7 @@
 //! The attention rules of SPEC §3.5 and §3.7 that the mask tables state, checked on the real
-//! network's outputs: a batch of two samples, sample 0 with a padded instruction slot, a padded
-//! caption slot and (where actions are involved) padded action steps, sample 1 without padding.
+//! network's outputs: a batch of two samples, sample 0 with a padded f_4D token, a padded
+//! instruction slot, a padded caption slot and (where actions are involved) padded action steps,
+//! sample 1 without padding.
 //! Every claim "X does not reach Y" is paired with one that the same change reaches something
 //! that may see it, so that an equality cannot hold only because the change did nothing.
 
@@ -28,10 +29,11 @@ fn model(config: &StPiConfig, device: &Device) -> StPi {
     })
 }
 
-/// Synthetic inputs whose sample 0 has its last instruction slot and the last slot of its first
-/// caption padded.
+/// Synthetic inputs whose sample 0 has its first f_4D token (as for a missing view), its last
+/// instruction slot and the last slot of its first caption padded.
 fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
     let (obs, mut text) = synthetic_inputs(config, BATCH, device);
+    text.prefix_valid[0] = false;
     text.prefix_valid[config.layout().prefix_len() - 1] = false;
     text.caption_valid[config.shape.caption_tokens - 1] = false;
     (obs, text)
@@ -225,6 +227,7 @@ fn the_temporal_head_reads_tau_k_and_no_spatial_head_before_block_k_does() {
     let (obs, text) = inputs(&config, &device);
     let base = m.readout(&m.plan(&obs, text.clone()));
     let temporal: Vec<f32> = base.temporal.to_data().try_to_vec().unwrap();
+    // k and j count prompts from 0 here; SPEC's τ_1 is k = 0.
     for k in 0..k_total {
         let mut changed = m.clone();
         changed.prompts.temporal = redraw_row(&changed.prompts.temporal, k);
@@ -237,7 +240,9 @@ fn the_temporal_head_reads_tau_k_and_no_spatial_head_before_block_k_does() {
                 assert_eq!(
                     was != now,
                     j >= k,
-                    "temporal head {j} of sample {b}, τ_{k} redrawn"
+                    "temporal head {} of sample {b}, τ_{} redrawn",
+                    j + 1,
+                    k + 1
                 );
             }
         }
@@ -246,7 +251,9 @@ fn the_temporal_head_reads_tau_k_and_no_spatial_head_before_block_k_does() {
         assert_eq!(
             spatial(&base.spatial),
             spatial(&r.spatial),
-            "τ_{k} reached a spatial head ≤ {k}"
+            "τ_{} reached a spatial head ≤ {}",
+            k + 1,
+            k + 1
         );
     }
 }
@@ -313,8 +320,9 @@ fn a_padded_slot_of_one_sample_changes_nothing_in_the_other() {
         }
     }
 
-    // The same slots made valid: sample 0 changes, sample 1 does not.
+    // The same slots and the f_4D token made valid: sample 0 changes, sample 1 does not.
     let mut unpadded = text.clone();
+    unpadded.prefix_valid[0] = true;
     unpadded.prefix_valid[layout.prefix_len() - 1] = true;
     unpadded.caption_valid[pad_caption] = true;
     let unpadded = run(unpadded);
