@@ -1,22 +1,53 @@
 //! Greedy caption decoding (`stpi_train::policy::decode_greedy`) on a random tiny model.
 
-use burn::tensor::{Device, Tensor, TensorData};
-use stpi_model::stpi::{StPiConfig, TextInputs};
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use stpi_model::rms_norm::RmsNorm;
+use stpi_model::stpi::{StPi, StPiConfig, TextInputs};
 use stpi_model::synthetic::synthetic_inputs;
 use stpi_train::policy::{decode_greedy, to_vec};
 
 const EOS: u32 = 1;
 const PAD: u32 = 0;
 
+/// Replaces every parameter it visits with Gaussian noise.
+struct Redraw;
+
+impl ModuleMapper for Redraw {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let noise = Tensor::random(
+            tensor.shape(),
+            Distribution::Normal(0.0, 0.3),
+            &tensor.device(),
+        );
+        Param::from_mapped_value(id, noise, mapper)
+    }
+}
+
+/// The model with the expert's adaRMS projections redrawn. They start at zero, which closes
+/// every residual branch of the expert: a fresh expert then never reads the plan's keys and
+/// values, and two plans give the same actions whatever they hold.
+fn with_open_adarms(mut model: StPi) -> StPi {
+    let open = |norm: &mut RmsNorm| norm.dense = norm.dense.take().map(|d| d.map(&mut Redraw));
+    for layer in &mut model.expert.layers {
+        open(&mut layer.input_layernorm);
+        open(&mut layer.post_attention_layernorm);
+    }
+    open(&mut model.expert.norm);
+    model
+}
+
 /// Teacher-forcing the greedy captions reproduces them (the argmax at every decoded slot
 /// is the decoded token), and the decoding plan's heads and actions equal those of a plan
-/// with the captions filled in: captions change nothing the heads or the expert read.
+/// with the captions filled in: captions change nothing the heads or the expert read. The
+/// expert's adaRMS layers are opened so that its actions depend on the plan at all.
 #[test]
 fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     device.seed(3);
-    let model = config.init(&device);
+    let model = with_open_adarms(config.init(&device));
     let (obs, text) = synthetic_inputs(&config, 2, &device);
     let decoded = decode_greedy(&model, &obs, &text, EOS, PAD);
     let [b, k, c] = text.caption_ids.dims();
@@ -61,4 +92,9 @@ fn greedy_captions_are_their_own_argmax_and_leave_the_plan_alone() {
     ));
     let b = to_vec(stpi_model::flow::sample_actions(&model, &plan, 3, 7));
     assert!(close(&a, &b));
+    // The comparison can fail: a plan of another observation gives other actions.
+    let (other_obs, _) = synthetic_inputs(&config, 2, &device);
+    let other = model.plan(&other_obs, text.clone());
+    let c = to_vec(stpi_model::flow::sample_actions(&model, &other, 3, 7));
+    assert!(!close(&a, &c), "the expert ignores the plan");
 }
