@@ -1,6 +1,7 @@
 //! Inputs of the right shapes for a configuration, without a dataset: what benchmarks, the
 //! structural tests and the policy's self-checks feed the network when only shapes matter.
 
+use burn::module::{ModuleMapper, Param};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::stpi::{Observations, StPiConfig, TextInputs};
@@ -50,4 +51,22 @@ pub fn synthetic_inputs(
             caption_valid: vec![true; caption],
         },
     )
+}
+
+/// Replaces every parameter it maps with N(0, std²) noise, so that no zero-initialised layer
+/// (the expert's adaRMS projections close its residual branches) hides a path a test checks.
+pub struct Redraw {
+    pub std: f64,
+}
+
+impl ModuleMapper for Redraw {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let noise = Tensor::random(
+            tensor.shape(),
+            Distribution::Normal(0.0, self.std),
+            &tensor.device(),
+        );
+        Param::from_mapped_value(id, noise, mapper)
+    }
 }

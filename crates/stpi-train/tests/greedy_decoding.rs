@@ -1,35 +1,22 @@
 //! Greedy caption decoding (`stpi_train::policy::decode_greedy`) on a random tiny model.
 
-use burn::module::{Module, ModuleMapper, Param};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
 use stpi_model::rms_norm::RmsNorm;
 use stpi_model::stpi::{StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::synthetic_inputs;
+use stpi_model::synthetic::{Redraw, synthetic_inputs};
 use stpi_train::policy::{decode_greedy, to_vec};
 
 const EOS: u32 = 1;
 const PAD: u32 = 0;
 
-/// Replaces every parameter it visits with Gaussian noise.
-struct Redraw;
-
-impl ModuleMapper for Redraw {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let noise = Tensor::random(
-            tensor.shape(),
-            Distribution::Normal(0.0, 0.3),
-            &tensor.device(),
-        );
-        Param::from_mapped_value(id, noise, mapper)
-    }
-}
-
 /// The model with the expert's adaRMS projections redrawn. They start at zero, which closes
 /// every residual branch of the expert: a fresh expert then never reads the plan's keys and
 /// values, and two plans give the same actions whatever they hold.
 fn with_open_adarms(mut model: StPi) -> StPi {
-    let open = |norm: &mut RmsNorm| norm.dense = norm.dense.take().map(|d| d.map(&mut Redraw));
+    let open = |norm: &mut RmsNorm| {
+        norm.dense = norm.dense.take().map(|d| d.map(&mut Redraw { std: 0.3 }))
+    };
     for layer in &mut model.expert.layers {
         open(&mut layer.input_layernorm);
         open(&mut layer.post_attention_layernorm);
