@@ -31,6 +31,10 @@ pub struct PolicyArgs {
     /// `[precision]`, where unset the device's default: f32 on flex and wgpu, bf16 on CUDA).
     #[arg(long)]
     pub precision: Option<Dtype>,
+    /// Run the raw weights of a checkpoint trained with `[ema]` instead of their moving
+    /// average (the default where the checkpoint has one).
+    #[arg(long)]
+    pub no_ema: bool,
 }
 
 impl PolicyArgs {
@@ -42,6 +46,7 @@ impl PolicyArgs {
             root: self.root.clone(),
             precision: self.precision,
             default_precision: self.device.default_precision(),
+            ema: !self.no_ema,
         };
         Ok((self.device.device()?, options))
     }

@@ -405,6 +405,8 @@ pub fn planned_peak(
         all_reduce: false,
         precision,
         checkpointing,
+        // The benchmark's step keeps no moving average.
+        ema: &[],
     };
     plan(config, &step).total()
 }

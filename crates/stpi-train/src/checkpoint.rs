@@ -3,7 +3,9 @@
 //!
 //! `<run>/checkpoints/step-<8 digits>/` holds `model.safetensors`, `optimizer.safetensors`,
 //! `trainer.json`, `config.toml`, `norm_stats.json` and `SHA256SUMS` (checkable with
-//! `sha256sum -c`). Everything is written into `.tmp-step-…`, each file fsynced, `SHA256SUMS`
+//! `sha256sum -c`), and with `[ema]` also `ema.safetensors`, listed in `SHA256SUMS` after
+//! `optimizer.safetensors` (without it the file and its line are absent, so such a checkpoint is
+//! byte for byte what it was before the EMA existed). Everything is written into `.tmp-step-…`, each file fsynced, `SHA256SUMS`
 //! last, the folder fsynced and renamed into place; only then is `latest` replaced (write,
 //! fsync, rename). Saving a step that already exists swaps the new copy in with one atomic
 //! exchange. A kill at any moment leaves `latest` naming a complete checkpoint, and retention
@@ -26,6 +28,8 @@ pub const TRAINER: &str = "trainer.json";
 pub const CONFIG: &str = "config.toml";
 pub const NORM_STATS: &str = "norm_stats.json";
 pub const SUMS: &str = "SHA256SUMS";
+/// The moving average of the trained weights ([`crate::ema`]), present with `[ema]` only.
+pub const EMA: &str = "ema.safetensors";
 const FILES: [&str; 5] = [MODEL, OPTIMIZER, TRAINER, CONFIG, NORM_STATS];
 pub const LATEST: &str = "latest";
 
@@ -104,6 +108,8 @@ pub struct Contents<'a> {
     /// Writes `model.safetensors` and `optimizer.safetensors` at the given paths.
     pub write_model: &'a dyn Fn(&Path) -> Result<(), String>,
     pub write_optimizer: &'a dyn Fn(&Path) -> Result<(), String>,
+    /// Writes `ema.safetensors`, when the run keeps one.
+    pub write_ema: Option<&'a dyn Fn(&Path) -> Result<(), String>>,
     pub trainer: &'a TrainerState,
     pub config_toml: &'a str,
     pub norm_stats_json: &'a str,
@@ -247,16 +253,32 @@ fn write_into(tmp: &Path, contents: &Contents) -> Result<(), CheckpointError> {
     let optimizer = tmp.join(OPTIMIZER);
     (contents.write_optimizer)(&optimizer).map_err(|e| io(&optimizer, e))?;
     sync(&optimizer)?;
+    if let Some(write_ema) = contents.write_ema {
+        let ema = tmp.join(EMA);
+        write_ema(&ema).map_err(|e| io(&ema, e))?;
+        sync(&ema)?;
+        pause_after(contents.trainer.step, EMA);
+    }
     let trainer = serde_json::to_string_pretty(contents.trainer).expect("plain data serialises");
     write_synced(&tmp.join(TRAINER), trainer.as_bytes())?;
     write_synced(&tmp.join(CONFIG), contents.config_toml.as_bytes())?;
     write_synced(&tmp.join(NORM_STATS), contents.norm_stats_json.as_bytes())?;
     let mut sums = String::new();
-    for file in FILES {
+    for file in listed(contents.write_ema.is_some()) {
         sums += &format!("{}  {file}\n", sha256_file(&tmp.join(file))?);
     }
     write_synced(&tmp.join(SUMS), sums.as_bytes())?;
     sync(tmp)
+}
+
+/// The files `SHA256SUMS` lists, in its order: with the EMA, `ema.safetensors` after the
+/// optimizer's.
+fn listed(ema: bool) -> Vec<&'static str> {
+    let mut files = FILES.to_vec();
+    if ema {
+        files.insert(2, EMA);
+    }
+    files
 }
 
 /// Puts the complete copy `tmp` in place of the existing checkpoint `name` of the same step
@@ -371,13 +393,22 @@ pub fn latest(run_dir: &Path) -> Result<PathBuf, CheckpointError> {
     Ok(dir)
 }
 
-/// Checks every file of the checkpoint at `dir` against `SHA256SUMS`.
+/// Checks every file of the checkpoint at `dir` against `SHA256SUMS`. An `ema.safetensors`
+/// must be listed there when it exists (one copied in from elsewhere is not this run's), and
+/// is checked like the others when listed.
 pub fn verify(dir: &Path) -> Result<(), CheckpointError> {
     let damaged = |path: PathBuf, message: String| CheckpointError::Damaged { path, message };
     let sums_path = dir.join(SUMS);
     let sums = fs::read_to_string(&sums_path)
         .map_err(|e| damaged(sums_path.clone(), format!("cannot read {SUMS}: {e}")))?;
-    for file in FILES {
+    let ema = sums.lines().any(|line| line.ends_with(&format!("  {EMA}")));
+    if !ema && dir.join(EMA).exists() {
+        return Err(damaged(
+            dir.join(EMA),
+            format!("the file is not listed in {SUMS}"),
+        ));
+    }
+    for file in listed(ema) {
         let want = sums
             .lines()
             .find_map(|line| {
@@ -420,6 +451,11 @@ pub fn read_state(dir: &Path) -> Result<TrainerState, CheckpointError> {
         ));
     }
     Ok(state)
+}
+
+/// Whether the (verified) checkpoint at `dir` holds the moving average of its weights.
+pub fn has_ema(dir: &Path) -> bool {
+    dir.join(EMA).exists()
 }
 
 pub fn read_text(dir: &Path, file: &str) -> Result<String, CheckpointError> {
@@ -467,6 +503,7 @@ mod tests {
             &Contents {
                 write_model,
                 write_optimizer: &write,
+                write_ema: None,
                 trainer: &trainer,
                 config_toml: "stage = \"1\"\n",
                 norm_stats_json: "{}",
@@ -528,6 +565,42 @@ mod tests {
         fs::remove_file(dir.join(CONFIG)).unwrap();
         let e = verify(&dir).unwrap_err().to_string();
         assert!(e.contains("config.toml") && e.contains("missing"), "{e}");
+        fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn the_ema_file_is_listed_after_the_optimizer_and_checked_like_the_others() {
+        let run = scratch("ema");
+        let write = |p: &Path| fs::write(p, b"weights").map_err(|e| e.to_string());
+        let average = |p: &Path| fs::write(p, b"average").map_err(|e| e.to_string());
+        let trainer = state(2);
+        let contents = Contents {
+            write_model: &write,
+            write_optimizer: &write,
+            write_ema: Some(&average),
+            trainer: &trainer,
+            config_toml: "stage = \"1\"\n",
+            norm_stats_json: "{}",
+            size: 1 << 20,
+        };
+        let dir = save(&run, &contents, keep(3, 0)).unwrap();
+        let sums = fs::read_to_string(dir.join(SUMS)).unwrap();
+        let names: Vec<&str> = sums.lines().map(|l| l.split_once("  ").unwrap().1).collect();
+        assert_eq!(names, [MODEL, OPTIMIZER, EMA, TRAINER, CONFIG, NORM_STATS]);
+        assert!(has_ema(&dir));
+        read_state(&dir).unwrap();
+        fs::write(dir.join(EMA), b"averagf").unwrap();
+        let e = verify(&dir).unwrap_err().to_string();
+        assert!(e.contains("ema.safetensors") && e.contains("corrupted"), "{e}");
+        fs::remove_file(dir.join(EMA)).unwrap();
+        let e = verify(&dir).unwrap_err().to_string();
+        assert!(e.contains("ema.safetensors") && e.contains("missing"), "{e}");
+        // A checkpoint saved without one, with an average dropped in beside it.
+        let plain = save_step(&run, 3, keep(3, 0));
+        assert!(!fs::read_to_string(plain.join(SUMS)).unwrap().contains(EMA));
+        fs::write(plain.join(EMA), b"average").unwrap();
+        let e = verify(&plain).unwrap_err().to_string();
+        assert!(e.contains("ema.safetensors") && e.contains("not listed"), "{e}");
         fs::remove_dir_all(&run).unwrap();
     }
 

@@ -10,7 +10,8 @@
 //!   [`batch`] (loader batches → tensors), [`objective`] (SPEC §4 on a batch), [`optimizer`]
 //!   (AdamW, global-norm clipping), [`replicas`] (data parallelism), [`gradient_sum`] (how the
 //!   replicas sum their gradients: Burn's all-reduce or a gather), [`schedule`] (warmup +
-//!   cosine), [`checkpoint`] (SPEC §7, atomic and checksummed), [`run_folder`] (a run folder
+//!   cosine), [`ema`] (the moving average of the weights, `[ema]`), [`checkpoint`] (SPEC §7,
+//!   atomic and checksummed), [`run_folder`] (a run folder
 //!   claimed without destroying an earlier run), [`metrics`] (`metrics.jsonl`), [`loss_plot`]
 //!   (`loss.png` from it), [`table`] (the per-group parameter table), [`trained`] (a checkpoint
 //!   opened as a model), [`memory`] (what a micro-batch needs at least), [`memory_plan`]
@@ -26,6 +27,7 @@
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
+pub mod ema;
 pub mod error;
 pub mod gradient_sum;
 pub mod loss_plot;

@@ -49,6 +49,9 @@ pub struct PlanStep<'a> {
     pub all_reduce: bool,
     pub precision: Precision,
     pub checkpointing: Checkpointing,
+    /// The groups `[ema]` averages (every group some phase of the stage trains), empty
+    /// without it.
+    pub ema: &'a [Group],
 }
 
 /// Bytes at the step's peak on the first device (the one holding the optimizer and, unless they
@@ -66,6 +69,8 @@ pub struct MemoryPlan {
     pub gradients: f64,
     /// AdamW: two f32 moments per trainable parameter.
     pub optimizer: f64,
+    /// `[ema]`: one f32 average per parameter of the groups the stage trains.
+    pub ema: f64,
     /// Kept for backward over the micro-batch, the batch's pixels included.
     pub activations: f64,
     /// Of `activations`, the LoRA-adapted projection weights `W + s·A·B`: Burn materialises
@@ -79,7 +84,12 @@ pub struct MemoryPlan {
 
 impl MemoryPlan {
     pub fn total(&self) -> f64 {
-        self.weights + self.gradients + self.optimizer + self.activations + self.workspace
+        self.weights
+            + self.gradients
+            + self.optimizer
+            + self.ema
+            + self.activations
+            + self.workspace
     }
 }
 
@@ -88,7 +98,7 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
     // Parameters are lazy: building the model reads no weights and allocates none.
     let (table, _) = parameter_table(&config.init(&Device::default()));
     let lora_params = step.lora.map_or(0, |l| l.parameters(&config.llm));
-    let (mut trainable, mut frozen) = (0, 0);
+    let (mut trainable, mut frozen, mut averaged) = (0, 0, 0);
     for (group, mut count) in table {
         if group == Group::LlmLora {
             count += lora_params;
@@ -97,6 +107,9 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
             trainable += count;
         } else {
             frozen += count;
+        }
+        if step.ema.contains(&group) {
+            averaged += count;
         }
     }
     let f32 = Dtype::F32.bytes();
@@ -117,6 +130,7 @@ pub fn plan(config: &StPiConfig, step: &PlanStep) -> MemoryPlan {
         gradient_sets,
         gradients: (trainable * gradient_sets) as f64 * f32,
         optimizer: 2.0 * trainable as f64 * f32,
+        ema: averaged as f64 * f32,
         activations: b * ((kept.per_sample + kept.layer) * compute + kept.bytes_per_sample)
             + lora_merged,
         lora_merged,
@@ -472,6 +486,11 @@ pub fn plan_table(plan: &MemoryPlan, precision: Precision) -> String {
             "AdamW: two f32 moments per trainable parameter".to_string(),
         ),
         (
+            "ema",
+            plan.ema,
+            "f32 moving average of the weights the stage trains ([ema])".to_string(),
+        ),
+        (
             "activations",
             plan.activations,
             format!(
@@ -495,6 +514,7 @@ pub fn plan_table(plan: &MemoryPlan, precision: Precision) -> String {
     ];
     lines
         .iter()
+        .filter(|(name, bytes, _)| *name != "ema" || *bytes > 0.0)
         .map(|(name, bytes, note)| format!("{name:<12} {:>12}  {note}\n", gib(*bytes)))
         .collect::<String>()
         .replace("  \n", "\n")
@@ -524,6 +544,7 @@ mod tests {
             all_reduce: false,
             precision: Precision::F32,
             checkpointing: Checkpointing::None,
+            ema: &[],
         }
     }
 
@@ -563,6 +584,26 @@ mod tests {
         assert_eq!(p.workspace, 2.0 * 3.0 * 42.0 * 128.0 * 4.0);
         let sum = p.weights + p.gradients + p.optimizer + p.activations + p.workspace;
         assert_eq!(p.total(), sum);
+    }
+
+    #[test]
+    fn the_ema_holds_one_f32_per_parameter_of_every_group_the_stage_trains() {
+        let config = StPiConfig::tiny();
+        let mut s = step(&[Group::Fusion], SPATIAL_ONLY, 2);
+        let without = plan(&config, &s);
+        assert_eq!(without.ema, 0.0);
+        assert!(!plan_table(&without, Precision::F32).contains("ema"));
+        // Phase 2a of a stage whose 2b also trains the time encoder: the average covers both.
+        let stage = [Group::Fusion, Group::TimeEncoder];
+        s.ema = &stage;
+        let with = plan(&config, &s);
+        let time_encoder = plan(&config, &step(&[Group::TimeEncoder], SPATIAL_ONLY, 2));
+        let averaged = (9280 + time_encoder.trainable_params) as f64 * 4.0;
+        assert_eq!(with.ema, averaged);
+        assert_eq!(with.total(), without.total() + averaged);
+        let table = plan_table(&with, Precision::F32);
+        let line = table.lines().find(|l| l.starts_with("ema ")).unwrap_or_default();
+        assert!(line.ends_with("f32 moving average of the weights the stage trains ([ema])"), "{table}");
     }
 
     #[test]

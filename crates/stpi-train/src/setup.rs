@@ -21,6 +21,7 @@ use stpi_model::stpi::{StPi, StPiConfig};
 use crate::batch::BatchBuilder;
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{FieldPath, LoadedConfig, Phase, TrainConfig, model_config};
+use crate::ema::Ema;
 use crate::error::TrainError;
 use crate::optimizer::AdamW;
 use crate::precision::{self, Precision};
@@ -50,6 +51,8 @@ pub struct Setup {
     pub resumed: Option<PathBuf>,
     /// `[precision]` over the backend's default.
     pub precision: Precision,
+    /// The moving average `[ema]` asks for, on the first replica's device.
+    pub ema: Option<Ema>,
 }
 
 impl Setup {
@@ -130,6 +133,7 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
     let model = build_model(options, &loaded, &model_config, resumed_dir, device)?;
     let precision = config.precision.resolve(options.default_precision);
     let model = precision::apply(model, &frozen_throughout(&phases), precision);
+    let ema = start_ema(config, &phases, &model, resumed_dir)?;
 
     // A resumed run saves the statistics it read byte for byte: written again from the parsed
     // values, the file differed from the uninterrupted run's.
@@ -176,6 +180,7 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
         skipped,
         resumed: resumed.map(|(dir, _)| dir),
         precision,
+        ema,
         loaded,
     };
     Ok((setup, model, replicas))
@@ -184,10 +189,54 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
 /// The groups no phase of the stage trains: the ones stored in `[precision] frozen`. A group
 /// that trains in a later phase (2b after 2a) keeps its f32 master weights throughout.
 fn frozen_throughout(phases: &[Phase]) -> Vec<Group> {
+    let trained = trained_in_stage(phases);
     ALL_GROUPS
         .into_iter()
-        .filter(|g| !phases.iter().any(|p| p.trainable.contains(g)))
+        .filter(|g| !trained.contains(g))
         .collect()
+}
+
+/// The groups some phase of the stage trains: the ones the moving average covers.
+pub fn trained_in_stage(phases: &[Phase]) -> Vec<Group> {
+    ALL_GROUPS
+        .into_iter()
+        .filter(|g| phases.iter().any(|p| p.trainable.contains(g)))
+        .collect()
+}
+
+/// The moving average `[ema]` asks for: the one the resumed checkpoint saved, or from the
+/// weights the run starts with (a new run, or a checkpoint saved without `[ema]`). A change of
+/// `decay` on resume is accepted (the config difference is noted): it weighs the steps to come.
+fn start_ema(
+    config: &TrainConfig,
+    phases: &[Phase],
+    model: &StPi,
+    resumed: Option<&Path>,
+) -> Result<Option<Ema>, TrainError> {
+    let Some(ema) = config.ema else {
+        if let Some(dir) = resumed.filter(|dir| checkpoint::has_ema(dir)) {
+            println!(
+                "note: the config has no [ema], so the moving average in {} is not carried on",
+                dir.join(checkpoint::EMA).display()
+            );
+        }
+        return Ok(None);
+    };
+    let groups = trained_in_stage(phases);
+    Ok(Some(match resumed {
+        Some(dir) if checkpoint::has_ema(dir) => {
+            Ema::resume(ema.decay, model, &groups, &dir.join(checkpoint::EMA))?
+        }
+        Some(dir) => {
+            println!(
+                "note: {} has no {}; the moving average starts from its weights",
+                dir.display(),
+                checkpoint::EMA
+            );
+            Ema::start(ema.decay, model, &groups)
+        }
+        None => Ema::start(ema.decay, model, &groups),
+    }))
 }
 
 /// Claims the run folder for a new run, or finds and checks the checkpoint a resume continues
@@ -406,9 +455,10 @@ fn diff(old: &toml::Value, new: &toml::Value) -> Vec<String> {
 }
 
 /// Starts from another stage's final weights (LoRA adapters merged), refusing a checkpoint of a
-/// differently shaped model.
+/// differently shaped model. Where that stage kept a moving average, the next starts from it:
+/// it is the model the stage produced, as an openpi checkpoint's `params` are its EMA.
 fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, TrainError> {
-    let trained = Trained::load(dir, device)?;
+    let trained = Trained::load(dir, device, true)?;
     if &trained.model_config != config {
         let to_value = |m: &StPiConfig| toml::Value::try_from(m).expect("configs serialise");
         return Err(TrainError::InitShape {
@@ -416,7 +466,11 @@ fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, T
             differences: diff(&to_value(&trained.model_config), &to_value(config)),
         });
     }
-    println!("initialised from {}", trained.dir.display());
+    println!(
+        "initialised from {}{}",
+        trained.dir.display(),
+        if trained.ema { " (its moving average)" } else { "" }
+    );
     Ok(trained.model)
 }
 

@@ -25,7 +25,7 @@ use crate::setup::{Setup, setup};
 use crate::signals::{StopRequest, StopSignal};
 use crate::skip::{Halt, SkipPolicy};
 use crate::stage::StageNumber;
-use crate::step::{Step, Unwatched, train_step};
+use crate::step::{Step, Unwatched, Update, train_step};
 use crate::table::group_table;
 
 #[derive(Clone, Debug)]
@@ -120,6 +120,9 @@ pub fn train(options: &TrainOptions, stop: &StopRequest) -> Result<Outcome, Trai
         skips
             .after(&report.update)
             .map_err(|halt| halted(&run, halt))?;
+        if let (Some(ema), Update::Applied) = (&mut run.ema, &report.update) {
+            ema.update(&model, &run.phases[phase].trainable);
+        }
         (run.step, run.skipped) = (index + 1, skips.skipped());
         let recipe = run.phases[phase].recipe.code();
         let seconds = started.elapsed().as_secs_f64();
@@ -312,9 +315,11 @@ fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, Chec
     };
     let write_model = |p: &Path| save_safetensors(model, p, "", None).map_err(|e| e.to_string());
     let write_optimizer = |p: &Path| run.optim.save(p).map_err(|e| e.to_string());
+    let write_ema = run.ema.as_ref().map(|ema| move |p: &Path| ema.save(model, p));
+    let ema_elements = run.ema.as_ref().map_or(0, |ema| ema.elements());
     // The trainer holds every parameter in f32; safetensors headers and trainer.json add a few
     // KB at most.
-    let size = 4 * model.num_params() as u64
+    let size = 4 * (model.num_params() + ema_elements) as u64
         + run.optim.state_bytes()
         + (run.config_toml.len() + run.norm_stats_json.len()) as u64;
     checkpoint::save(
@@ -322,6 +327,9 @@ fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, Chec
         &Contents {
             write_model: &write_model,
             write_optimizer: &write_optimizer,
+            write_ema: write_ema
+                .as_ref()
+                .map(|w| w as &dyn Fn(&Path) -> Result<(), String>),
             trainer: &trainer,
             config_toml: &run.config_toml,
             norm_stats_json: &run.norm_stats_json,

@@ -1,6 +1,8 @@
 //! A finished (or paused) run's checkpoint opened as a model: for `--init-from`, inference and
 //! evaluation. The checkpoint is verified against its checksums first, and its own
-//! `config.toml` says how to build the model it holds, so no other config is needed.
+//! `config.toml` says how to build the model it holds, so no other config is needed. Where the
+//! checkpoint holds a moving average of the weights (`ema.safetensors`), it is what a trained
+//! model is unless the caller asks for the raw weights, as openpi evaluates its EMA parameters.
 
 use std::path::{Path, PathBuf};
 
@@ -24,11 +26,14 @@ pub struct Trained {
     pub model: StPi,
     pub norm_stats: NormStats,
     pub state: TrainerState,
+    /// Whether `model` holds the moving average of the weights rather than the raw weights.
+    pub ema: bool,
 }
 
 impl Trained {
-    /// `path` is a checkpoint folder or a run folder (its `latest` checkpoint).
-    pub fn load(path: &Path, device: &Device) -> Result<Self, TrainError> {
+    /// `path` is a checkpoint folder or a run folder (its `latest` checkpoint). `ema`: the
+    /// moving average of the weights where the checkpoint has one, else the raw weights.
+    pub fn load(path: &Path, device: &Device, ema: bool) -> Result<Self, TrainError> {
         let dir = resolve(path)?;
         let state = checkpoint::read_state(&dir)?;
         let config = read_config(&dir)?;
@@ -69,6 +74,12 @@ impl Trained {
             model = apply_lora(model, lora)?;
         }
         let model = load_native(model, &dir.join(checkpoint::MODEL))?;
+        let ema = ema && checkpoint::has_ema(&dir);
+        let model = if ema {
+            crate::ema::overlay(model, &dir.join(checkpoint::EMA))?
+        } else {
+            model
+        };
         let model = if config.lora.is_some() {
             merge_lora(model)
         } else {
@@ -81,6 +92,7 @@ impl Trained {
             model,
             norm_stats,
             state,
+            ema,
         })
     }
 }

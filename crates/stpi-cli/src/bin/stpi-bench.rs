@@ -264,7 +264,8 @@ fn bench_infer(
     }
     let model = match &checkpoint {
         Some(path) => {
-            Trained::load(path, device)
+            // Timing does not depend on which weights: the EMA, as inference would run.
+            Trained::load(path, device, true)
                 .map_err(|e| Refusal {
                     message: e.to_string(),
                     status: 1,

@@ -69,7 +69,8 @@ enum Command {
     /// VLM's projections. `native` (the default) keeps ST-π's module paths and loads back with
     /// `import --layout native`; a published layout (paligemma, pi05, dinov2, gemma, siglip)
     /// writes the parts that layout holds under the names its hub files use, so the file loads
-    /// with HF `from_pretrained` or LeRobot, and back with `import --layout <it>`.
+    /// with HF `from_pretrained` or LeRobot, and back with `import --layout <it>`. A run
+    /// trained with `[ema]` exports the moving average of its weights unless `--no-ema`.
     Export {
         /// A run folder (its latest checkpoint) or a checkpoint folder.
         checkpoint: PathBuf,
@@ -78,6 +79,9 @@ enum Command {
         /// The names to write under.
         #[arg(long, default_value = "native")]
         layout: Layout,
+        /// Export the raw weights instead of their moving average.
+        #[arg(long)]
+        no_ema: bool,
     },
     /// List a checkpoint's tensors with dtype and shape, and where each layout would put them.
     Inspect {
@@ -132,9 +136,10 @@ fn run(cli: Cli) -> Result<(), String> {
             checkpoint,
             output,
             layout,
+            no_ema,
         } => {
-            let trained =
-                Trained::load(&checkpoint, &Device::default()).map_err(|e| e.to_string())?;
+            let trained = Trained::load(&checkpoint, &Device::default(), !no_ema)
+                .map_err(|e| e.to_string())?;
             let tmp = output.with_extension("safetensors.tmp");
             if layout == Layout::Native {
                 save_safetensors(&trained.model, &tmp, "", None).map_err(|e| e.to_string())?;
@@ -146,10 +151,11 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             std::fs::rename(&tmp, &output).map_err(|e| format!("{}: {e}", output.display()))?;
             println!(
-                "wrote {} from {} (step {}{})",
+                "wrote {} from {} (step {}{}{})",
                 output.display(),
                 trained.dir.display(),
                 trained.state.step,
+                if trained.ema { ", moving average" } else { "" },
                 if trained.config.lora.is_some() {
                     ", LoRA merged"
                 } else {

@@ -16,7 +16,7 @@ use stpi_train::memory_plan::{
     Dtype, PlanStep, gib, largest_micro_batch, plan, plan_table, policy_weights, split,
 };
 use stpi_train::precision::Precision;
-use stpi_train::setup::open_mixture;
+use stpi_train::setup::{open_mixture, trained_in_stage};
 use stpi_train::signals;
 use stpi_train::stage::StageNumber;
 use stpi_train::table::group_table;
@@ -218,6 +218,10 @@ fn memory_plan(
 ) {
     let c = &loaded.config;
     let replicas = cli.device.0.len();
+    let averaged = match c.ema {
+        Some(_) => trained_in_stage(phases),
+        None => Vec::new(),
+    };
     let steps: Vec<PlanStep> = phases
         .iter()
         .map(|phase| PlanStep {
@@ -230,6 +234,7 @@ fn memory_plan(
             all_reduce: cli.device.all_reduces(),
             precision,
             checkpointing: c.memory.checkpointing,
+            ema: &averaged,
         })
         .collect();
     let (frozen, compute) = (precision.frozen.name(), precision.compute.name());

@@ -25,11 +25,22 @@ pub fn collect_parameters<M: Module>(
     module: &M,
     prefix: &str,
 ) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
+    collect_parameters_where(module, prefix, &|_| true)
+}
+
+/// [`collect_parameters`] for the keys `keep` accepts only; the others are not read back from
+/// the device.
+pub fn collect_parameters_where<M: Module>(
+    module: &M,
+    prefix: &str,
+    keep: &dyn Fn(&str) -> bool,
+) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
     let mut collector = Collector {
         prefix: prefix.to_string(),
         path: Vec::new(),
         containers: Vec::new(),
         tensors: BTreeMap::new(),
+        keep,
     };
     module.visit(&mut collector);
     collector.tensors
@@ -47,7 +58,7 @@ pub fn save_safetensors<M: Module>(
 }
 
 /// Writes f32 `tensors` (name → shape, little-endian bytes) to `path`.
-pub(crate) fn write_tensors(
+pub fn write_tensors(
     tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
     path: &Path,
     metadata: Option<std::collections::HashMap<String, String>>,
@@ -59,14 +70,15 @@ pub(crate) fn write_tensors(
     safetensors::serialize_to_file(views, metadata, path).map_err(|e| ModelError::io(path, e))
 }
 
-struct Collector {
+struct Collector<'a> {
     prefix: String,
     path: Vec<String>,
     containers: Vec<String>,
     tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
+    keep: &'a dyn Fn(&str) -> bool,
 }
 
-impl ModuleVisitor for Collector {
+impl ModuleVisitor for Collector<'_> {
     fn enter_module(&mut self, name: &str, container_type: &str) {
         self.path.push(name.to_string());
         self.containers.push(container_type.to_string());
@@ -78,6 +90,10 @@ impl ModuleVisitor for Collector {
     }
 
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let key = format!("{}{}", self.prefix, self.path.join("."));
+        if !(self.keep)(&key) {
+            return;
+        }
         // The stored value: what the import fills back in. (The visitor never passes an adapted
         // weight with its adapter attached, so this is also `val()`; `base()` says so.)
         let tensor = if super::is_linear_weight(&self.containers, &self.path) && D == 2 {
@@ -92,10 +108,7 @@ impl ModuleVisitor for Collector {
             .try_into_vec::<f32>()
             .expect("converted to f32 above");
         let data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.tensors.insert(
-            format!("{}{}", self.prefix, self.path.join(".")),
-            (shape, data),
-        );
+        self.tensors.insert(key, (shape, data));
     }
 }
 

@@ -15,7 +15,7 @@ mod validation;
 use std::path::{Path, PathBuf};
 
 pub use schema::{
-    CheckpointConfig, InitConfig, LossOverride, MemoryConfig, ModelConfig, OptimConfig,
+    CheckpointConfig, EmaConfig, InitConfig, LossOverride, MemoryConfig, ModelConfig, OptimConfig,
     PhaseConfig, Pretrained, ScheduleConfig, SkipConfig, TrainConfig, model_config,
 };
 pub use stpi_config::{ConfigError, FieldPath, Key, Preset};

@@ -55,6 +55,20 @@ pub struct TrainConfig {
     /// `[memory]` table saves the checkpoint bytes it saved before the table existed.
     #[serde(default, skip_serializing_if = "MemoryConfig::is_default")]
     pub memory: MemoryConfig,
+    /// `[ema]`: a moving average of the trained weights, saved as `ema.safetensors` and used
+    /// at inference. Absent: none, and the checkpoint bytes of a run without the table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<EmaConfig>,
+}
+
+/// The exponential moving average of the weights (openpi's `ema_decay`): after every applied
+/// optimizer step, `ema ← decay · ema + (1 − decay) · weights`. One decay for the whole stage,
+/// so that 2a and 2b average into one copy (README "Config reference").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmaConfig {
+    /// In (0, 1): the weight of the average so far; openpi's π0.5 uses 0.99 (0.999 on LIBERO).
+    pub decay: f64,
 }
 
 /// What a step keeps for backward (docs/performance.md has each mode's memory and time).

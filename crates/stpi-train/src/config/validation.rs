@@ -258,7 +258,7 @@ impl LoadedConfig {
         Ok(())
     }
 
-    /// Schedule, checkpoint retention, the non-finite policy and LoRA.
+    /// Schedule, checkpoint retention, the non-finite policy, the EMA and LoRA.
     fn validate_run(&self) -> Result<(), ConfigError> {
         let c = &self.config;
         let s = &c.schedule;
@@ -285,6 +285,17 @@ impl LoadedConfig {
             return Err(self.error(
                 "skip_nonfinite.max_total",
                 "at least 1 (to skip nothing, leave skipping off)",
+            ));
+        }
+        if let Some(ema) = &c.ema
+            && !(ema.decay > 0.0 && ema.decay < 1.0)
+        {
+            return Err(self.error(
+                "ema.decay",
+                format!(
+                    "a decay in (0, 1) (openpi's π0.5 uses 0.99), found {}",
+                    ema.decay
+                ),
             ));
         }
         if let Some(lora) = &c.lora {

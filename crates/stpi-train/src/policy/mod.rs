@@ -37,7 +37,7 @@ use crate::trained::Trained;
 /// without changing its parameters, so they can be flipped on a checkpoint at inference time
 /// (the paper's mask and generator ablations); K and `observation` change what the model was
 /// trained on and are set in the training config's `[model]` table instead.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct OpenOptions {
     pub prompt_mask: Option<PromptMask>,
     pub generators: Option<Generators>,
@@ -49,6 +49,22 @@ pub struct OpenOptions {
     pub precision: Option<Dtype>,
     /// The device's backend default, for the fields the run's `[precision]` leaves unset.
     pub default_precision: Precision,
+    /// The moving average of the weights where the checkpoint has one (`[ema]`), else the raw
+    /// weights. Default: true.
+    pub ema: bool,
+}
+
+impl Default for OpenOptions {
+    fn default() -> Self {
+        OpenOptions {
+            prompt_mask: None,
+            generators: None,
+            root: None,
+            precision: None,
+            default_precision: Precision::default(),
+            ema: true,
+        }
+    }
 }
 
 pub struct Policy {
@@ -67,7 +83,7 @@ impl Policy {
                 path: path.to_path_buf(),
             });
         }
-        let mut trained = Trained::load(path, device)?;
+        let mut trained = Trained::load(path, device, options.ema)?;
         // Nothing trains at inference: every group is stored as the run stored its frozen ones,
         // which halves a paper-scale policy's weights in bf16.
         let precision = match options.precision {
