@@ -103,13 +103,16 @@ fn io(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
     }
 }
 
+/// Writes one file of a checkpoint at the given path.
+pub type WriteFile<'a> = &'a dyn Fn(&Path) -> Result<(), String>;
+
 /// What a checkpoint holds, as files to be written by their owners.
 pub struct Contents<'a> {
     /// Writes `model.safetensors` and `optimizer.safetensors` at the given paths.
-    pub write_model: &'a dyn Fn(&Path) -> Result<(), String>,
-    pub write_optimizer: &'a dyn Fn(&Path) -> Result<(), String>,
+    pub write_model: WriteFile<'a>,
+    pub write_optimizer: WriteFile<'a>,
     /// Writes `ema.safetensors`, when the run keeps one.
-    pub write_ema: Option<&'a dyn Fn(&Path) -> Result<(), String>>,
+    pub write_ema: Option<WriteFile<'a>>,
     pub trainer: &'a TrainerState,
     pub config_toml: &'a str,
     pub norm_stats_json: &'a str,
@@ -585,22 +588,34 @@ mod tests {
         };
         let dir = save(&run, &contents, keep(3, 0)).unwrap();
         let sums = fs::read_to_string(dir.join(SUMS)).unwrap();
-        let names: Vec<&str> = sums.lines().map(|l| l.split_once("  ").unwrap().1).collect();
+        let names: Vec<&str> = sums
+            .lines()
+            .map(|l| l.split_once("  ").unwrap().1)
+            .collect();
         assert_eq!(names, [MODEL, OPTIMIZER, EMA, TRAINER, CONFIG, NORM_STATS]);
         assert!(has_ema(&dir));
         read_state(&dir).unwrap();
         fs::write(dir.join(EMA), b"averagf").unwrap();
         let e = verify(&dir).unwrap_err().to_string();
-        assert!(e.contains("ema.safetensors") && e.contains("corrupted"), "{e}");
+        assert!(
+            e.contains("ema.safetensors") && e.contains("corrupted"),
+            "{e}"
+        );
         fs::remove_file(dir.join(EMA)).unwrap();
         let e = verify(&dir).unwrap_err().to_string();
-        assert!(e.contains("ema.safetensors") && e.contains("missing"), "{e}");
+        assert!(
+            e.contains("ema.safetensors") && e.contains("missing"),
+            "{e}"
+        );
         // A checkpoint saved without one, with an average dropped in beside it.
         let plain = save_step(&run, 3, keep(3, 0));
         assert!(!fs::read_to_string(plain.join(SUMS)).unwrap().contains(EMA));
         fs::write(plain.join(EMA), b"average").unwrap();
         let e = verify(&plain).unwrap_err().to_string();
-        assert!(e.contains("ema.safetensors") && e.contains("not listed"), "{e}");
+        assert!(
+            e.contains("ema.safetensors") && e.contains("not listed"),
+            "{e}"
+        );
         fs::remove_dir_all(&run).unwrap();
     }
 

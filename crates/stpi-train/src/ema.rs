@@ -87,9 +87,7 @@ impl Ema {
             path: Vec::new(),
             values: &self.values,
         });
-        let tensors = collect_parameters_where(&averaged, "", &|key| {
-            self.values.contains_key(key)
-        });
+        let tensors = collect_parameters_where(&averaged, "", &|key| self.values.contains_key(key));
         write_tensors(tensors, path, None).map_err(|e| e.to_string())
     }
 }
@@ -262,9 +260,13 @@ mod tests {
                 }
             }
         }
-        let path = std::env::temp_dir().join(format!("stpi-ema-{}.safetensors", std::process::id()));
+        let path =
+            std::env::temp_dir().join(format!("stpi-ema-{}.safetensors", std::process::id()));
         ema.save(&model, &path).unwrap();
-        assert_eq!(ema.elements(), expected.values().map(Vec::len).sum::<usize>());
+        assert_eq!(
+            ema.elements(),
+            expected.values().map(Vec::len).sum::<usize>()
+        );
         let overlaid = read(&overlay(model.clone(), &path).unwrap());
         let raw = read(&model);
         for (key, values) in &overlaid {
@@ -274,7 +276,11 @@ mod tests {
                 None => assert_eq!(bits(values), bits(&raw[key]), "{key}"),
             }
         }
-        assert!(expected.keys().any(|k| Group::of(k) == Some(Group::TimeEncoder)));
+        assert!(
+            expected
+                .keys()
+                .any(|k| Group::of(k) == Some(Group::TimeEncoder))
+        );
         for (key, want) in &expected {
             if Group::of(key) == Some(Group::TimeEncoder) {
                 assert_eq!(bits(want), bits(&start[key]), "{key}");
@@ -286,7 +292,10 @@ mod tests {
         let resumed = Ema::resume(decay, &model, &averaged, &path).unwrap();
         let again = path.with_extension("again.safetensors");
         resumed.save(&model, &again).unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&again).unwrap());
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            std::fs::read(&again).unwrap()
+        );
         std::fs::remove_file(&path).unwrap();
         std::fs::remove_file(&again).unwrap();
     }

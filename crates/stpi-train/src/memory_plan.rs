@@ -602,8 +602,14 @@ mod tests {
         assert_eq!(with.ema, averaged);
         assert_eq!(with.total(), without.total() + averaged);
         let table = plan_table(&with, Precision::F32);
-        let line = table.lines().find(|l| l.starts_with("ema ")).unwrap_or_default();
-        assert!(line.ends_with("f32 moving average of the weights the stage trains ([ema])"), "{table}");
+        let line = table
+            .lines()
+            .find(|l| l.starts_with("ema "))
+            .unwrap_or_default();
+        assert!(
+            line.ends_with("f32 moving average of the weights the stage trains ([ema])"),
+            "{table}"
+        );
     }
 
     #[test]

@@ -469,7 +469,11 @@ fn init_from(dir: &Path, config: &StPiConfig, device: &Device) -> Result<StPi, T
     println!(
         "initialised from {}{}",
         trained.dir.display(),
-        if trained.ema { " (its moving average)" } else { "" }
+        if trained.ema {
+            " (its moving average)"
+        } else {
+            ""
+        }
     );
     Ok(trained.model)
 }

@@ -315,7 +315,10 @@ fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, Chec
     };
     let write_model = |p: &Path| save_safetensors(model, p, "", None).map_err(|e| e.to_string());
     let write_optimizer = |p: &Path| run.optim.save(p).map_err(|e| e.to_string());
-    let write_ema = run.ema.as_ref().map(|ema| move |p: &Path| ema.save(model, p));
+    let write_ema = run
+        .ema
+        .as_ref()
+        .map(|ema| move |p: &Path| ema.save(model, p));
     let ema_elements = run.ema.as_ref().map_or(0, |ema| ema.elements());
     // The trainer holds every parameter in f32; safetensors headers and trainer.json add a few
     // KB at most.
@@ -327,9 +330,7 @@ fn save(run: &Setup, model: &StPi, retention: Retention) -> Result<PathBuf, Chec
         &Contents {
             write_model: &write_model,
             write_optimizer: &write_optimizer,
-            write_ema: write_ema
-                .as_ref()
-                .map(|w| w as &dyn Fn(&Path) -> Result<(), String>),
+            write_ema: write_ema.as_ref().map(|w| w as checkpoint::WriteFile),
             trainer: &trainer,
             config_toml: &run.config_toml,
             norm_stats_json: &run.norm_stats_json,
