@@ -105,10 +105,10 @@ fn live_windows_carry_the_state(run: &Path) {
         "the state is not read"
     );
     for wrong in [Some(vec![0.0; 4]), None] {
-        let e = act(wrong)
-            .err()
-            .expect("a wrong state is refused")
-            .to_string();
+        let Err(e) = act(wrong) else {
+            panic!("a wrong state is accepted")
+        };
+        let e = e.to_string();
         assert!(e.contains("a state of 8 values"), "{e}");
     }
 }
