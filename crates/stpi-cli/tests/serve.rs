@@ -5,7 +5,7 @@
 //! up afterwards. Everything goes to 127.0.0.1.
 //!
 //! The client lives in a venv outside the repository (`STPI_OPENPI_CLIENT_VENV`, default
-//! `/work/venvs/openpi-client`; `scripts/openpi_client_venv.sh` makes it). Without it the test
+//! `~/.cache/stpi/openpi-client`; `scripts/openpi_client_venv.sh` makes it). Without it the test
 //! skips with a note, except under CI (`CI` set, as `.ci/run` runs), where it fails.
 
 use std::io::{BufRead, BufReader};
@@ -23,8 +23,13 @@ const LIMIT: &str = "2000000";
 
 /// The venv's python, or `None` (after a note) where it is absent outside CI.
 fn client_python() -> Option<PathBuf> {
-    let venv = std::env::var_os("STPI_OPENPI_CLIENT_VENV")
-        .map_or_else(|| PathBuf::from("/work/venvs/openpi-client"), PathBuf::from);
+    let venv = std::env::var_os("STPI_OPENPI_CLIENT_VENV").map_or_else(
+        || {
+            let home = std::env::var_os("HOME").expect("HOME or STPI_OPENPI_CLIENT_VENV is set");
+            Path::new(&home).join(".cache/stpi/openpi-client")
+        },
+        PathBuf::from,
+    );
     let python = venv.join("bin/python");
     if python.exists() {
         return Some(python);
