@@ -2,31 +2,16 @@
 //! loss and gradients under `ops` and `layers` against the taped backward of `none`, with
 //! every group trainable so that every stack is recomputed.
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Distribution, Tensor};
+use burn::tensor::Tensor;
 use stpi_cli::bench::synthetic_batch;
 use stpi_losses::LossWeights;
 use stpi_model::recompute::{self, Checkpointing};
 use stpi_model::stpi::StPiConfig;
+use stpi_model::synthetic::Noise;
 use stpi_train::objective::{Draw, objective};
 use stpi_train::replicas::Replicas;
-
-/// Random weights everywhere: zero-initialised adaRMS gates would close the expert's residual
-/// branches and leave most of its gradients zero.
-struct Randomise;
-
-impl ModuleMapper for Randomise {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let noise = Tensor::random(
-            tensor.shape(),
-            Distribution::Normal(0.0, 0.2),
-            &tensor.device(),
-        );
-        Param::from_mapped_value(id, noise.require_grad(), mapper)
-    }
-}
 
 /// Every parameter's gradient, in module order; empty for one the loss does not reach.
 struct Collect<'a>(&'a GradientsParams, Vec<Vec<f32>>);
@@ -44,7 +29,12 @@ fn step(mode: Checkpointing) -> (f32, Vec<Vec<f32>>) {
     let device = replicas.device(0);
     device.seed(7);
     let config = StPiConfig::tiny();
-    let model = config.init(device).map(&mut Randomise);
+    let model = config.init(device).map(&mut Noise {
+        // Random weights everywhere: zero-initialised adaRMS gates would close the expert's
+        // residual branches and leave most of its gradients zero.
+        std: 0.2,
+        replace: true,
+    });
     let batch = synthetic_batch(&config, 2, device);
     let draw = Draw {
         seed: 3,

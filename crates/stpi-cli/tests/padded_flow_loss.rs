@@ -7,7 +7,7 @@ use burn::tensor::{Bool, Device, Tensor, TensorData};
 use stpi_cli::bench::synthetic_batch;
 use stpi_losses::LossWeights;
 use stpi_model::stpi::StPiConfig;
-use stpi_model::synthetic::Redraw;
+use stpi_model::synthetic::Noise;
 use stpi_train::objective::{Draw, objective};
 
 #[test]
@@ -15,7 +15,10 @@ fn the_flow_loss_ignores_the_content_of_padded_action_steps() {
     let device = Device::default();
     device.seed(11);
     let config = StPiConfig::tiny();
-    let model = config.init(&device).map(&mut Redraw { std: 0.2 });
+    let model = config.init(&device).map(&mut Noise {
+        std: 0.2,
+        replace: true,
+    });
     let (h, a) = (config.shape.horizon, config.action_dim);
     let valid_steps = h / 2;
     // Sample 0's sub-task ends after `valid_steps` steps; sample 1 fills its chunk.

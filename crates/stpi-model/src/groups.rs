@@ -5,8 +5,10 @@
 use std::fmt;
 use std::str::FromStr;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, Param};
 use burn::tensor::Tensor;
+
+use crate::paths::{ModulePath, PathMapper, PathVisitor, map_paths, visit_paths};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Group {
@@ -112,31 +114,21 @@ impl FromStr for Group {
 /// test can insist there is none.
 pub fn parameter_table<M: Module>(module: &M) -> (Vec<(Group, usize)>, Vec<String>) {
     let mut counter = Counter {
-        path: Vec::new(),
         counts: ALL_GROUPS.iter().map(|g| (*g, 0)).collect(),
         orphans: Vec::new(),
     };
-    module.visit(&mut counter);
+    visit_paths(module, &mut counter);
     (counter.counts, counter.orphans)
 }
 
 struct Counter {
-    path: Vec<String>,
     counts: Vec<(Group, usize)>,
     orphans: Vec<String>,
 }
 
-impl ModuleVisitor for Counter {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let path = self.path.join(".");
+impl PathVisitor for Counter {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
+        let path = path.dotted();
         let n = param.lazy_shape().num_elements();
         match Group::of(&path) {
             Some(group) => {
@@ -158,29 +150,18 @@ impl ModuleVisitor for Counter {
 /// (`llm_lora`) separately, so `[LlmLora]` trains the adapters alone and adding `Llm` would
 /// fine-tune the bases under them too.
 pub fn set_trainable<M: Module>(module: M, trainable: &[Group]) -> M {
-    let mut mapper = Trainable {
-        path: Vec::new(),
-        trainable: trainable.to_vec(),
-    };
-    module.map(&mut mapper)
+    map_paths(module, &mut Trainable(trainable))
 }
 
-struct Trainable {
-    path: Vec<String>,
-    trainable: Vec<Group>,
-}
+struct Trainable<'a>(&'a [Group]);
 
-impl ModuleMapper for Trainable {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let group = Group::of(&self.path.join("."));
-        param.set_require_grad(group.is_some_and(|g| self.trainable.contains(&g)))
+impl PathMapper for Trainable<'_> {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
+        let group = Group::of(&path.dotted());
+        param.set_require_grad(group.is_some_and(|g| self.0.contains(&g)))
     }
 }

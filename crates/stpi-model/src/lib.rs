@@ -25,6 +25,7 @@ pub mod layer_norm;
 pub mod lora;
 pub mod mixture;
 pub mod paligemma;
+pub mod paths;
 pub mod pi05;
 pub mod prompts;
 pub mod recompute;

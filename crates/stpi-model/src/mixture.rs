@@ -230,24 +230,18 @@ impl JointLayer {
 
 #[cfg(test)]
 mod tests {
-    use burn::module::{Module, ModuleMapper, Param};
+    use burn::module::Module;
     use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
     use crate::attention::prefix_lm_visibility;
+    use crate::synthetic::Noise;
 
     /// Random weights everywhere, so that zero-initialised adaRMS layers do not hide the expert.
-    struct Randomise;
-
-    impl ModuleMapper for Randomise {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let (id, tensor, mapper) = param.consume();
-            let noise = Tensor::random(
-                tensor.shape(),
-                Distribution::Normal(0.0, 0.2),
-                &tensor.device(),
-            );
-            Param::from_mapped_value(id, noise, mapper)
+    fn random() -> Noise {
+        Noise {
+            std: 0.2,
+            replace: true,
         }
     }
 
@@ -264,8 +258,8 @@ mod tests {
     const SUFFIX: usize = 3;
 
     fn setup(device: &Device) -> Setup {
-        let vlm = GemmaConfig::tiny().init(device).map(&mut Randomise);
-        let expert = GemmaConfig::tiny_expert().init(device).map(&mut Randomise);
+        let vlm = GemmaConfig::tiny().init(device).map(&mut random());
+        let expert = GemmaConfig::tiny_expert().init(device).map(&mut random());
         let normal = Distribution::Normal(0.0, 1.0);
         Setup {
             prefix: Tensor::random([BATCH, PREFIX, vlm.config.width], normal, device),

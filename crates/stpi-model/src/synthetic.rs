@@ -53,13 +53,17 @@ pub fn synthetic_inputs(
     )
 }
 
-/// Replaces every parameter it maps with N(0, std²) noise, so that no zero-initialised layer
-/// (the expert's adaRMS projections close its residual branches) hides a path a test checks.
-pub struct Redraw {
+/// Adds N(0, std²) noise to every parameter it maps, or replaces the parameter with it when
+/// `replace`. Replacing hides no path behind a zero-initialised layer (the expert's adaRMS gates,
+/// W_F's zero blocks); perturbing keeps the initial structure (W_F's identity) while opening those
+/// layers a little. On an autodiff device the results are detached, so that every parameter stays
+/// a leaf of the graph.
+pub struct Noise {
     pub std: f64,
+    pub replace: bool,
 }
 
-impl ModuleMapper for Redraw {
+impl ModuleMapper for Noise {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
         let noise = Tensor::random(
@@ -67,6 +71,12 @@ impl ModuleMapper for Redraw {
             Distribution::Normal(0.0, self.std),
             &tensor.device(),
         );
-        Param::from_mapped_value(id, noise, mapper)
+        let value = if self.replace { noise } else { tensor + noise };
+        let value = if value.is_autodiff() {
+            value.detach().require_grad()
+        } else {
+            value
+        };
+        Param::from_mapped_value(id, value, mapper)
     }
 }

@@ -6,11 +6,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use stpi_losses::{Reduction, spatial_l1};
 use stpi_model::stpi::{PlanReadout, StPiConfig};
-use stpi_model::synthetic::synthetic_inputs;
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 
 #[test]
 fn reported_sizes_are_never_negative_and_centres_are_untouched() {

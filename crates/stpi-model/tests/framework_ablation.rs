@@ -8,11 +8,7 @@ use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::groups::{Group, parameter_table};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::synthetic_inputs;
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 
 const BATCH: usize = 2;
 

@@ -6,19 +6,16 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, Param};
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use stpi_model::groups::{Group, parameter_table, set_trainable};
 use stpi_model::import::export::collect_parameters;
 use stpi_model::import::{Checkpoint, Layout, import_into, save_safetensors};
 use stpi_model::lora::{LoraConfig, PROJECTIONS, apply_lora, has_lora, merge_lora};
+use stpi_model::paths::{ModulePath, PathMapper, PathVisitor, map_paths, visit_paths};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::synthetic_inputs;
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 
 const BATCH: usize = 2;
 const LORA: LoraConfig = LoraConfig {
@@ -43,35 +40,19 @@ fn hidden(m: &StPi, obs: &Observations, text: &TextInputs) -> Tensor<3> {
 }
 
 /// Adds noise to the adapter factors only, so that B ≠ 0 and both factors get gradients.
-struct AdapterNoise {
-    std: f64,
-    path: Vec<String>,
-}
+struct AdapterNoise(f64);
 
-impl AdapterNoise {
-    fn new(std: f64) -> Self {
-        Self {
-            std,
-            path: Vec::new(),
-        }
-    }
-}
-
-impl ModuleMapper for AdapterNoise {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        if !self.path.iter().any(|p| p == "lora") {
+impl PathMapper for AdapterNoise {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
+        if !path.names.iter().any(|p| p == "lora") {
             return param;
         }
         param.map(|t| {
-            let noise = Tensor::random(t.shape(), Distribution::Normal(0.0, self.std), &t.device());
+            let noise = Tensor::random(t.shape(), Distribution::Normal(0.0, self.0), &t.device());
             let value = t + noise;
             if value.is_autodiff() {
                 value.detach().require_grad()
@@ -83,33 +64,18 @@ impl ModuleMapper for AdapterNoise {
 }
 
 /// Every float parameter's path and whether it requires a gradient.
-struct Trainability {
-    path: Vec<String>,
-    seen: BTreeMap<String, bool>,
-}
+struct Trainability(BTreeMap<String, bool>);
 
-impl ModuleVisitor for Trainability {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.seen
-            .insert(self.path.join("."), param.val().is_require_grad());
+impl PathVisitor for Trainability {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
+        self.0.insert(path.dotted(), param.val().is_require_grad());
     }
 }
 
 fn trainability<M: Module>(m: &M) -> BTreeMap<String, bool> {
-    let mut visitor = Trainability {
-        path: Vec::new(),
-        seen: BTreeMap::new(),
-    };
-    m.visit(&mut visitor);
-    visitor.seen
+    let mut visitor = Trainability(BTreeMap::new());
+    visit_paths(m, &mut visitor);
+    visitor.0
 }
 
 /// The factor paths LoRA must create: two per projection per `llm` layer, and nothing else.
@@ -203,9 +169,7 @@ fn merged_adapters_compute_what_the_adapted_model_computes() {
     let base = model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let plain = hidden(&base, &obs, &text);
-    let m = apply_lora(base, &LORA)
-        .unwrap()
-        .map(&mut AdapterNoise::new(0.2));
+    let m = map_paths(apply_lora(base, &LORA).unwrap(), &mut AdapterNoise(0.2));
     let adapted = hidden(&m, &obs, &text);
     assert!(
         max_abs_diff(adapted.clone(), plain) > 1e-2,
@@ -229,9 +193,7 @@ fn llm_lora_trains_the_factors_and_nothing_else() {
     let config = StPiConfig::tiny();
     let base = model(&config, &device);
     let (table_before, _) = parameter_table(&base);
-    let m = apply_lora(base, &LORA)
-        .unwrap()
-        .map(&mut AdapterNoise::new(0.2));
+    let m = map_paths(apply_lora(base, &LORA).unwrap(), &mut AdapterNoise(0.2));
 
     let (table, orphans) = parameter_table(&m);
     assert!(orphans.is_empty(), "{orphans:?}");
@@ -293,9 +255,10 @@ fn llm_lora_trains_the_factors_and_nothing_else() {
 fn a_lora_checkpoint_goes_back_in_bit_for_bit() {
     let device = Device::default();
     let config = StPiConfig::tiny();
-    let m = apply_lora(model(&config, &device), &LORA)
-        .unwrap()
-        .map(&mut AdapterNoise::new(0.2));
+    let m = map_paths(
+        apply_lora(model(&config, &device), &LORA).unwrap(),
+        &mut AdapterNoise(0.2),
+    );
     let path = tempdir("round-trip").join("model.safetensors");
     save_safetensors(&m, &path, "", None).unwrap();
     let checkpoint = Checkpoint::open(&path).unwrap();

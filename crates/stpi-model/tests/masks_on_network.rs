@@ -10,11 +10,7 @@ use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, Plan, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::synthetic_inputs;
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 
 const BATCH: usize = 2;
 /// Distinct per sample, and ≠ ½, so that the fusion weights cannot be swapped unnoticed.

@@ -14,10 +14,7 @@ use stpi_losses::{
 };
 use stpi_model::flow::{sample_actions, seeded_noise};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::Noise;
 
 const BATCH: usize = 2;
 const STEPS: usize = 450;

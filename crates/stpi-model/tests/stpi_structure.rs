@@ -2,18 +2,15 @@
 //! where the masks say, f_4D starts as f_v, every parameter has one group, and a frozen group
 //! receives no gradient.
 
-use burn::module::{Module, ModuleVisitor, Param};
+use burn::module::{Module, Param};
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::fusion::Observation;
 use stpi_model::groups::{ALL_GROUPS, Group, parameter_table, set_trainable};
+use stpi_model::paths::{ModulePath, PathVisitor, visit_paths};
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::synthetic_inputs;
-
-mod support;
-
-use support::Noise;
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 
 fn model(config: &StPiConfig, device: &Device) -> StPi {
     config.validate().expect("valid config");
@@ -283,25 +280,16 @@ fn every_parameter_has_exactly_one_group_and_paper_counts_match() {
 /// Records which parameters received a gradient and whether it is non-zero.
 struct GradientCheck<'a> {
     grads: &'a burn::tensor::Gradients,
-    path: Vec<String>,
     seen: Vec<(String, bool)>,
 }
 
-impl ModuleVisitor for GradientCheck<'_> {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+impl PathVisitor for GradientCheck<'_> {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
         let nonzero = param
             .val()
             .grad(self.grads)
             .is_some_and(|g| g.abs().sum().into_scalar::<f32>() > 0.0);
-        self.seen.push((self.path.join("."), nonzero));
+        self.seen.push((path.dotted(), nonzero));
     }
 }
 
@@ -327,10 +315,9 @@ fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
     let grads = loss.backward();
     let mut check = GradientCheck {
         grads: &grads,
-        path: Vec::new(),
         seen: Vec::new(),
     };
-    m.visit(&mut check);
+    visit_paths(&m, &mut check);
     for (path, nonzero) in &check.seen {
         let group = Group::of(path).unwrap();
         if stage1.contains(&group) {

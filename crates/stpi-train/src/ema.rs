@@ -20,11 +20,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::Param;
 use burn::tensor::Tensor;
 use stpi_model::groups::Group;
 use stpi_model::import::export::{collect_parameters_where, write_tensors};
 use stpi_model::import::{Checkpoint, Layout, import_into};
+use stpi_model::paths::{ModulePath, PathMapper, PathVisitor, map_paths, visit_paths};
 use stpi_model::stpi::StPi;
 
 use crate::checkpoint::CheckpointError;
@@ -41,11 +42,10 @@ impl Ema {
     /// Starts the average of every parameter of `groups` at its value in `model`.
     pub fn start(decay: f64, model: &StPi, groups: &[Group]) -> Self {
         let mut capture = Capture {
-            path: Vec::new(),
             groups,
             values: BTreeMap::new(),
         };
-        model.visit(&mut capture);
+        visit_paths(model, &mut capture);
         Ema {
             keep: decay as f32,
             take: (1.0 - decay) as f32,
@@ -67,12 +67,8 @@ impl Ema {
     /// After an applied optimizer step: the average of every parameter of `trained` (the groups
     /// the step's phase trains) moves towards its new value in `model`.
     pub fn update(&mut self, model: &StPi, trained: &[Group]) {
-        let mut update = Update {
-            path: Vec::new(),
-            trained,
-            ema: self,
-        };
-        model.visit(&mut update);
+        let mut update = Update { trained, ema: self };
+        visit_paths(model, &mut update);
     }
 
     /// Elements averaged, 4 bytes each in memory and on disk.
@@ -83,10 +79,12 @@ impl Ema {
     /// Writes the averages as `ema.safetensors` at `path`; `model` gives each parameter's
     /// shape and orientation.
     pub fn save(&self, model: &StPi, path: &Path) -> Result<(), String> {
-        let averaged = model.clone().map(&mut Swap {
-            path: Vec::new(),
-            values: &self.values,
-        });
+        let averaged = map_paths(
+            model.clone(),
+            &mut Swap {
+                values: &self.values,
+            },
+        );
         let tensors = collect_parameters_where(&averaged, "", &|key| self.values.contains_key(key));
         write_tensors(tensors, path, None).map_err(|e| e.to_string())
     }
@@ -119,22 +117,13 @@ fn untracked<const D: usize>(param: &Param<Tensor<D>>) -> Tensor<1> {
 }
 
 struct Capture<'a> {
-    path: Vec<String>,
     groups: &'a [Group],
     values: BTreeMap<String, Tensor<1>>,
 }
 
-impl ModuleVisitor for Capture<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let path = self.path.join(".");
+impl PathVisitor for Capture<'_> {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
+        let path = path.dotted();
         if Group::of(&path).is_some_and(|g| self.groups.contains(&g)) {
             self.values.insert(path, untracked(param));
         }
@@ -142,22 +131,13 @@ impl ModuleVisitor for Capture<'_> {
 }
 
 struct Update<'a> {
-    path: Vec<String>,
     trained: &'a [Group],
     ema: &'a mut Ema,
 }
 
-impl ModuleVisitor for Update<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let path = self.path.join(".");
+impl PathVisitor for Update<'_> {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
+        let path = path.dotted();
         if !Group::of(&path).is_some_and(|g| self.trained.contains(&g)) {
             return;
         }
@@ -173,21 +153,16 @@ impl ModuleVisitor for Update<'_> {
 
 /// Puts the averages in place of the weights they average.
 struct Swap<'a> {
-    path: Vec<String>,
     values: &'a BTreeMap<String, Tensor<1>>,
 }
 
-impl ModuleMapper for Swap<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let Some(average) = self.values.get(&self.path.join(".")) else {
+impl PathMapper for Swap<'_> {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
+        let Some(average) = self.values.get(&path.dotted()) else {
             return param;
         };
         let (id, tensor, mapper) = param.consume();
@@ -198,6 +173,7 @@ impl ModuleMapper for Swap<'_> {
 
 #[cfg(test)]
 mod tests {
+    use burn::module::{Module, ModuleMapper};
     use burn::tensor::Device;
     use stpi_model::import::export::collect_parameters;
     use stpi_model::stpi::StPiConfig;

@@ -10,10 +10,11 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, GradientCheckpointingStrategy, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors, View};
+use stpi_model::paths::{ModulePath, PathMapper, map_paths};
 
 use crate::config::OptimConfig;
 
@@ -125,11 +126,10 @@ impl AdamW {
             grads,
             grad_scale,
             lr,
-            path: Vec::new(),
             finite: Vec::new(),
             pending: Vec::new(),
         };
-        let module = module.map(&mut mapper);
+        let module = map_paths(module, &mut mapper);
         let Updater {
             finite, pending, ..
         } = mapper;
@@ -278,7 +278,6 @@ struct Updater<'a> {
     grads: &'a mut GradientsParams,
     grad_scale: f64,
     lr: &'a dyn Fn(&str) -> f64,
-    path: Vec<String>,
     /// Each updated parameter, in module order, and whether its update stayed finite.
     finite: Vec<(String, Finite)>,
     /// Device-path results still on the device: one number each, 1 when the update stayed
@@ -292,22 +291,18 @@ enum Finite {
     Pending(usize),
 }
 
-impl ModuleMapper for Updater<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+impl PathMapper for Updater<'_> {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
         let (id, tensor, mapper) = param.consume();
         let Some(grad) = self.grads.remove::<D>(id) else {
             return Param::from_mapped_value(id, tensor, mapper);
         };
         let context = tensor.gradient_checkpointing_strategy();
-        let path = self.path.join(".");
+        let path = path.dotted();
         let shape = tensor.shape();
         let n = shape.num_elements();
         let o = &mut *self.optim;

@@ -8,10 +8,11 @@
 //! and so only costs time; bf16 on CUDA). Checkpoints stay f32 throughout: a bf16-stored group
 //! is written widened, which is exact, so a resumed run casts back the very values it had.
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{DType, FloatDType, Tensor};
 use serde::{Deserialize, Serialize};
 use stpi_model::groups::Group;
+use stpi_model::paths::{ModulePath, PathMapper, map_paths};
 use stpi_model::stpi::StPi;
 
 /// How a tensor is stored.
@@ -137,30 +138,24 @@ pub fn store_groups<M: Module>(module: M, groups: &[Group], dtype: Dtype) -> M {
         return module;
     }
     let mut mapper = Store {
-        path: Vec::new(),
         groups,
         dtype: dtype.float(),
     };
-    module.map(&mut mapper)
+    map_paths(module, &mut mapper)
 }
 
 struct Store<'a> {
-    path: Vec<String>,
     groups: &'a [Group],
     dtype: FloatDType,
 }
 
-impl ModuleMapper for Store<'_> {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let path = self.path.join(".");
+impl PathMapper for Store<'_> {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
+        let path = path.dotted();
         if !Group::of(&path).is_some_and(|g| self.groups.contains(&g)) {
             return param;
         }

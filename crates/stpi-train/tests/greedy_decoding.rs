@@ -4,7 +4,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use stpi_model::rms_norm::RmsNorm;
 use stpi_model::stpi::{StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::{Redraw, synthetic_inputs};
+use stpi_model::synthetic::{Noise, synthetic_inputs};
 use stpi_train::policy::{decode_greedy, to_vec};
 
 const EOS: u32 = 1;
@@ -15,7 +15,12 @@ const PAD: u32 = 0;
 /// values, and two plans give the same actions whatever they hold.
 fn with_open_adarms(mut model: StPi) -> StPi {
     let open = |norm: &mut RmsNorm| {
-        norm.dense = norm.dense.take().map(|d| d.map(&mut Redraw { std: 0.3 }))
+        norm.dense = norm.dense.take().map(|d| {
+            d.map(&mut Noise {
+                std: 0.3,
+                replace: true,
+            })
+        })
     };
     for layer in &mut model.expert.layers {
         open(&mut layer.input_layernorm);

@@ -13,11 +13,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use burn::module::{Module, ModuleVisitor, Param};
+use burn::module::{Module, Param};
 use burn::tensor::Tensor;
 use safetensors::{Dtype, View};
 
 use crate::error::ModelError;
+use crate::paths::{ModulePath, PathVisitor, visit_paths};
 
 /// Every float parameter of `module` by `prefix` + path, as little-endian f32 bytes with its
 /// shape.
@@ -37,12 +38,10 @@ pub fn collect_parameters_where<M: Module>(
 ) -> BTreeMap<String, (Vec<usize>, Vec<u8>)> {
     let mut collector = Collector {
         prefix: prefix.to_string(),
-        path: Vec::new(),
-        containers: Vec::new(),
         tensors: BTreeMap::new(),
         keep,
     };
-    module.visit(&mut collector);
+    visit_paths(module, &mut collector);
     collector.tensors
 }
 
@@ -72,31 +71,19 @@ pub fn write_tensors(
 
 struct Collector<'a> {
     prefix: String,
-    path: Vec<String>,
-    containers: Vec<String>,
     tensors: BTreeMap<String, (Vec<usize>, Vec<u8>)>,
     keep: &'a dyn Fn(&str) -> bool,
 }
 
-impl ModuleVisitor for Collector<'_> {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.path.push(name.to_string());
-        self.containers.push(container_type.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-        self.containers.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let key = format!("{}{}", self.prefix, self.path.join("."));
+impl PathVisitor for Collector<'_> {
+    fn visit<const D: usize>(&mut self, path: &ModulePath, param: &Param<Tensor<D>>) {
+        let key = format!("{}{}", self.prefix, path.dotted());
         if !(self.keep)(&key) {
             return;
         }
         // The stored value: what the import fills back in. (The visitor never passes an adapted
         // weight with its adapter attached, so this is also `val()`; `base()` says so.)
-        let tensor = if super::is_linear_weight(&self.containers, &self.path) && D == 2 {
+        let tensor = if super::is_linear_weight(path) && D == 2 {
             param.base().swap_dims(0, 1)
         } else {
             param.base()

@@ -3,12 +3,13 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 
-use burn::module::{Module, ModuleMapper, Param};
+use burn::module::{Module, Param};
 use burn::tensor::{Tensor, TensorData};
 
 use super::checkpoint::Checkpoint;
 use super::layout::{Layout, Route, Target};
 use crate::error::ModelError;
+use crate::paths::{ModulePath, PathMapper, map_paths};
 
 /// What an import did, so a user sees every key that was not used and why.
 #[derive(Debug, Default)]
@@ -125,13 +126,11 @@ pub fn import_into<M: Module>(
     let mut filler = Filler {
         checkpoint,
         plan: &plan,
-        path: Vec::new(),
-        containers: Vec::new(),
         used: BTreeSet::new(),
         missing: Vec::new(),
         error: None,
     };
-    let module = module.map(&mut filler);
+    let module = map_paths(module, &mut filler);
     if let Some(err) = filler.error {
         return Err(err);
     }
@@ -150,16 +149,19 @@ pub fn import_into<M: Module>(
 struct Filler<'a> {
     checkpoint: &'a Checkpoint,
     plan: &'a BTreeMap<String, Source>,
-    path: Vec<String>,
-    containers: Vec<String>,
     used: BTreeSet<String>,
     missing: Vec<String>,
     error: Option<ModelError>,
 }
 
 impl Filler<'_> {
-    /// The source tensor in our layout (linear weights transposed).
-    fn fetch(&self, local: &str, expected: &[usize]) -> Result<Option<TensorData>, ModelError> {
+    /// The source tensor in our layout (a `linear` weight transposed).
+    fn fetch(
+        &self,
+        local: &str,
+        expected: &[usize],
+        linear: bool,
+    ) -> Result<Option<TensorData>, ModelError> {
         let Some(source) = self.plan.get(local) else {
             return Ok(None);
         };
@@ -175,7 +177,7 @@ impl Filler<'_> {
             values = values[part * block * per_row..(part + 1) * block * per_row].to_vec();
             shape[0] = block;
         }
-        if super::is_linear_weight(&self.containers, &self.path) && shape.len() == 2 {
+        if linear && shape.len() == 2 {
             values = transpose(&values, shape[0], shape[1]);
             shape.swap(0, 1);
         }
@@ -202,24 +204,18 @@ fn transpose(values: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     out
 }
 
-impl ModuleMapper for Filler<'_> {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.path.push(name.to_string());
-        self.containers.push(container_type.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-        self.containers.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+impl PathMapper for Filler<'_> {
+    fn map<const D: usize>(
+        &mut self,
+        path: &ModulePath,
+        param: Param<Tensor<D>>,
+    ) -> Param<Tensor<D>> {
         if self.error.is_some() {
             return param;
         }
-        let local = self.path.join(".");
+        let local = path.dotted();
         let expected = param.lazy_shape().to_vec();
-        match self.fetch(&local, &expected) {
+        match self.fetch(&local, &expected, super::is_linear_weight(path)) {
             Ok(Some(data)) => {
                 let id = param.id;
                 let tensor = Tensor::<D>::from_data(data, &param.lazy_device());

@@ -8,6 +8,8 @@
 
 use burn::module::{LoraAdapter, Reparameterization};
 
+use crate::paths::ModulePath;
+
 pub mod checkpoint;
 pub mod export;
 pub mod layout;
@@ -27,8 +29,8 @@ pub use loader::{ImportReport, import_into};
 ///
 /// `containers[i]` is the type entered to reach `path[i]`: a factor is reached from the
 /// `Linear` through its weight, the weight's reparameterization and the adapter.
-fn is_linear_weight(containers: &[String], path: &[String]) -> bool {
-    match (containers, path) {
+fn is_linear_weight(path: &ModulePath) -> bool {
+    match (path.containers.as_slice(), path.names.as_slice()) {
         ([.., linear, reparam, adapter], [.., weight, lora, factor])
             if reparam == "Reparameterization" =>
         {
