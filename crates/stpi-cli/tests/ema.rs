@@ -6,19 +6,18 @@
 //! `--no-ema`.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use safetensors::SafeTensors;
 use serde_json::Value;
 use stpi_model::groups::Group;
-use stpi_train::checkpoint::{self, PAUSE_ENV};
+use stpi_train::checkpoint;
 use stpi_train::stage::Stage;
 
 mod support;
 
-use support::{root, text};
+use support::{root, text, train_killed_in_save};
 
 const TRAIN: &str = env!("CARGO_BIN_EXE_stpi-train");
 const INFER: &str = env!("CARGO_BIN_EXE_stpi-infer");
@@ -165,27 +164,9 @@ fn the_average_survives_a_sigkill_and_resume_bit_for_bit() {
     train(&config, &straight, &[]);
 
     // Stopped inside the step-8 save, just after ema.safetensors, and killed there.
-    let mut child = Command::new(TRAIN)
-        .args([
-            "--config",
-            config.to_str().unwrap(),
-            "--run-dir",
-            killed.to_str().unwrap(),
-        ])
-        .current_dir(root())
-        .env(PAUSE_ENV, "8:ema.safetensors")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = BufReader::new(child.stderr.take().unwrap());
-    for line in stderr.lines() {
-        if line.unwrap().contains("checkpoint paused") {
-            break;
-        }
-    }
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    let (config_arg, run_arg) = (config.to_str().unwrap(), killed.to_str().unwrap());
+    let args = ["--config", config_arg, "--run-dir", run_arg];
+    train_killed_in_save(&args, 8, "ema.safetensors");
     assert!(
         checkpoint::latest(&killed)
             .unwrap()

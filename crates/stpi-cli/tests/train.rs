@@ -5,7 +5,6 @@
 //! past the skip limits.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
@@ -13,13 +12,13 @@ use safetensors::SafeTensors;
 use stpi_model::groups::Group;
 use stpi_model::import::Layout;
 use stpi_model::import::layout::Route;
-use stpi_train::checkpoint::{self, PAUSE_ENV};
+use stpi_train::checkpoint;
 use stpi_train::metrics;
 use stpi_train::stage::Stage;
 
 mod support;
 
-use support::{losses, root, text};
+use support::{losses, root, text, train_killed_in_save};
 
 fn scratch(name: &str) -> PathBuf {
     support::scratch("train", name)
@@ -446,20 +445,11 @@ fn a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint() {
     train(config, &straight, &[]);
 
     // Checkpoints every 4 steps: stop inside the step-8 save, after model.safetensors.
-    let mut child = command(&["--config", config, "--run-dir", killed.to_str().unwrap()])
-        .env(PAUSE_ENV, "8:model.safetensors")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = BufReader::new(child.stderr.take().unwrap());
-    for line in stderr.lines() {
-        if line.unwrap().contains("checkpoint paused") {
-            break;
-        }
-    }
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    train_killed_in_save(
+        &["--config", config, "--run-dir", killed.to_str().unwrap()],
+        8,
+        "model.safetensors",
+    );
     let root = checkpoint::checkpoints_dir(&killed);
     let leftovers: Vec<_> = std::fs::read_dir(&root)
         .unwrap()

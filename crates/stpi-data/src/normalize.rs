@@ -3,12 +3,14 @@
 //! normalisations of SPEC §3.9: quantile (π0.5: q01/q99 → [−1, 1]) and z-score.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
 use crate::actions::action_at;
 use crate::config::{DataConfig, Normalization};
+use crate::episode::Episode;
 use crate::error::{DataError, Location, Result, parse_json, read_text};
 use crate::source::EpisodeSource;
 
@@ -179,13 +181,26 @@ pub fn gather_actions(
     progress: &ProgressBar,
     into: &mut Columns,
 ) -> Result<()> {
+    for_each_subtask(source, progress, |episode, frames| {
+        for action in frames.filter_map(|i| action_at(episode, i)) {
+            into.push(&action);
+        }
+        Ok(())
+    })
+}
+
+/// Runs `f` on every sub-task's frames of every episode of `source`, an episode (its table, no
+/// images) read once, counting episodes on `progress`.
+fn for_each_subtask(
+    source: &EpisodeSource,
+    progress: &ProgressBar,
+    mut f: impl FnMut(&Episode, Range<usize>) -> Result<()>,
+) -> Result<()> {
     progress.set_length(source.episode_count() as u64);
     for pos in 0..source.episode_count() {
         let episode = source.episode(pos)?;
         for s in source.subtasks(pos) {
-            for action in (s.start_frame..s.end_frame).filter_map(|i| action_at(&episode, i)) {
-                into.push(&action);
-            }
+            f(&episode, s.start_frame..s.end_frame)?;
         }
         progress.inc(1);
     }
@@ -217,34 +232,25 @@ pub fn gather_states(
     progress: &ProgressBar,
     into: &mut Columns,
 ) -> Result<()> {
-    progress.set_length(source.episode_count() as u64);
-    for pos in 0..source.episode_count() {
-        let episode = source.episode(pos)?;
-        for s in source.subtasks(pos) {
-            for state in episode
-                .state
-                .get(s.start_frame..s.end_frame)
-                .unwrap_or_default()
-            {
-                if !into.is_empty() && state.len() != into.width() {
-                    return Err(DataError::invalid(
-                        Location::at(&episode.source)
-                            .episode(episode.key.clone())
-                            .field("[data.sources.state]"),
-                        format!(
-                            "a state of {} values, as the sources before it (one `state` entry \
-                             in norm_stats.json)",
-                            into.width()
-                        ),
-                        format!("{} values", state.len()),
-                    ));
-                }
-                into.push(state);
+    for_each_subtask(source, progress, |episode, frames| {
+        for state in episode.state.get(frames).unwrap_or_default() {
+            if !into.is_empty() && state.len() != into.width() {
+                return Err(DataError::invalid(
+                    Location::at(&episode.source)
+                        .episode(episode.key.clone())
+                        .field("[data.sources.state]"),
+                    format!(
+                        "a state of {} values, as the sources before it (one `state` entry \
+                         in norm_stats.json)",
+                        into.width()
+                    ),
+                    format!("{} values", state.len()),
+                ));
             }
+            into.push(state);
         }
-        progress.inc(1);
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -1,9 +1,11 @@
 //! Helpers shared by the binaries' integration tests.
 #![allow(dead_code, reason = "each test binary uses the helpers it needs")]
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
+use stpi_train::checkpoint::PAUSE_ENV;
 use stpi_train::metrics::{self, StepMetrics};
 
 pub mod against_flex;
@@ -56,6 +58,27 @@ pub fn train_on(config: &str, run: &Path, device: &str, extra: &[&str]) -> Strin
         .unwrap();
     assert!(out.status.success(), "{args:?} failed:\n{}", text(&out));
     text(&out)
+}
+
+/// Runs `stpi-train <args>` until its step-`step` save has written `file` (the trainer's pause
+/// hook, [`PAUSE_ENV`]) and kills it there with SIGKILL: a crash at that point of the save.
+pub fn train_killed_in_save(args: &[&str], step: usize, file: &str) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_stpi-train"))
+        .args(args)
+        .current_dir(root())
+        .env(PAUSE_ENV, format!("{step}:{file}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = BufReader::new(child.stderr.take().unwrap());
+    for line in stderr.lines() {
+        if line.unwrap().contains("checkpoint paused") {
+            break;
+        }
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
 }
 
 /// The largest difference between two runs' losses and gradient norms, step by step, relative
