@@ -1,10 +1,10 @@
 //! Inputs of the right shapes for a configuration, without a dataset: what benchmarks, the
 //! structural tests and the policy's self-checks feed the network when only shapes matter.
 
-use burn::module::{ModuleMapper, Param};
+use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
-use crate::stpi::{Observations, StPiConfig, TextInputs};
+use crate::stpi::{Observations, StPi, StPiConfig, TextInputs};
 
 /// `batch` samples for `config`: pixels uniform in [−1, 1] (drawn from the device's seeded
 /// generator), the window's timestamps 0.5 s apart ending at 0, every slot valid, and token ids
@@ -51,6 +51,16 @@ pub fn synthetic_inputs(
             caption_valid: vec![true; caption],
         },
     )
+}
+
+/// A model of `config` with every weight drawn from N(0, 0.3²) ([`Noise`]), so that no
+/// zero-initialised layer (the adaRMS gates) hides a path a structural test checks.
+pub fn random_model(config: &StPiConfig, device: &Device) -> StPi {
+    config.validate().expect("valid config");
+    config.init(device).map(&mut Noise {
+        std: 0.3,
+        replace: true,
+    })
 }
 
 /// Adds N(0, std²) noise to every parameter it maps, or replaces the parameter with it when

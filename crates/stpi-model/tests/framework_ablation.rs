@@ -3,22 +3,14 @@
 //! action steps; `decomposition = false` has no prompt blocks, captions or heads, and its expert
 //! reads f_4D and the instruction. Batch of 2 with a padded instruction slot in sample 0.
 
-use burn::module::{Module, Param};
+use burn::module::Param;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::groups::{Group, parameter_table};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::{Noise, synthetic_inputs};
+use stpi_model::synthetic::{random_model, synthetic_inputs};
 
 const BATCH: usize = 2;
-
-fn model(config: &StPiConfig, device: &Device) -> StPi {
-    config.validate().expect("valid config");
-    config.init(device).map(&mut Noise {
-        std: 0.3,
-        replace: true,
-    })
-}
 
 fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
     let (obs, mut text) = synthetic_inputs(config, BATCH, device);
@@ -114,7 +106,7 @@ fn the_full_pass_reads_f4d_and_the_first_prompt_and_nothing_else() {
         ..StPiConfig::tiny()
     };
     assert!(config.shape.prompts >= 2, "a later prompt to hide");
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let noisy = noisy(&config, &device);
     let base = velocity(&m, &obs, &text, &noisy);
@@ -171,7 +163,7 @@ fn without_decomposition_there_are_no_prompts_and_the_expert_reads_f4d_and_the_i
             generators,
             ..StPiConfig::tiny()
         };
-        let m = model(&config, &device);
+        let m = random_model(&config, &device);
         assert!(m.prompts.is_none() && m.heads.is_none());
         let (table, orphans) = parameter_table(&m);
         assert!(orphans.is_empty(), "{orphans:?}");

@@ -15,21 +15,13 @@ use stpi_model::import::{Checkpoint, Layout, import_into, save_safetensors};
 use stpi_model::lora::{LoraConfig, PROJECTIONS, apply_lora, has_lora, merge_lora};
 use stpi_model::paths::{ModulePath, PathMapper, PathVisitor, map_paths, visit_paths};
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::{Noise, synthetic_inputs};
+use stpi_model::synthetic::{random_model, synthetic_inputs};
 
 const BATCH: usize = 2;
 const LORA: LoraConfig = LoraConfig {
     rank: 2,
     alpha: 4.0,
 };
-
-fn model(config: &StPiConfig, device: &Device) -> StPi {
-    config.validate().expect("valid config");
-    config.init(device).map(&mut Noise {
-        std: 0.3,
-        replace: true,
-    })
-}
 
 fn inputs(config: &StPiConfig, device: &Device) -> (Observations, TextInputs) {
     synthetic_inputs(config, BATCH, device)
@@ -110,7 +102,7 @@ fn tempdir(name: &str) -> PathBuf {
 fn fresh_adapters_leave_the_output_and_every_other_parameter_unchanged() {
     let device = Device::default();
     let config = StPiConfig::tiny();
-    let base = model(&config, &device);
+    let base = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let before = hidden(&base, &obs, &text).into_data();
     let params_before = collect_parameters(&base, "");
@@ -142,7 +134,7 @@ fn only_the_adapted_weights_are_frozen_and_only_the_factors_are_new() {
     let device = Device::default().autodiff();
     let config = StPiConfig::tiny();
     let trainable = [Group::Fusion, Group::Llm, Group::Expert];
-    let base = set_trainable(model(&config, &device), &trainable);
+    let base = set_trainable(random_model(&config, &device), &trainable);
     let before = trainability(&base);
     let m = apply_lora(base, &LORA).unwrap();
     let after = trainability(&m);
@@ -166,7 +158,7 @@ fn only_the_adapted_weights_are_frozen_and_only_the_factors_are_new() {
 fn merged_adapters_compute_what_the_adapted_model_computes() {
     let device = Device::default();
     let config = StPiConfig::tiny();
-    let base = model(&config, &device);
+    let base = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let plain = hidden(&base, &obs, &text);
     let m = map_paths(apply_lora(base, &LORA).unwrap(), &mut AdapterNoise(0.2));
@@ -191,7 +183,7 @@ fn merged_adapters_compute_what_the_adapted_model_computes() {
 fn llm_lora_trains_the_factors_and_nothing_else() {
     let device = Device::default().autodiff();
     let config = StPiConfig::tiny();
-    let base = model(&config, &device);
+    let base = random_model(&config, &device);
     let (table_before, _) = parameter_table(&base);
     let m = map_paths(apply_lora(base, &LORA).unwrap(), &mut AdapterNoise(0.2));
 
@@ -256,7 +248,7 @@ fn a_lora_checkpoint_goes_back_in_bit_for_bit() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let m = map_paths(
-        apply_lora(model(&config, &device), &LORA).unwrap(),
+        apply_lora(random_model(&config, &device), &LORA).unwrap(),
         &mut AdapterNoise(0.2),
     );
     let path = tempdir("round-trip").join("model.safetensors");

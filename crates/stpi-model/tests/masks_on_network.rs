@@ -5,25 +5,16 @@
 //! Every claim "X does not reach Y" is paired with one that the same change reaches something
 //! that may see it, so that an equality cannot hold only because the change did nothing.
 
-use burn::module::{Module, Param};
+use burn::module::Param;
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use stpi_model::dual_generator::Generators;
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, Plan, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::{Noise, synthetic_inputs};
+use stpi_model::synthetic::{random_model, synthetic_inputs};
 
 const BATCH: usize = 2;
 /// Distinct per sample, and ≠ ½, so that the fusion weights cannot be swapped unnoticed.
 const TAU: [f32; BATCH] = [0.3, 0.8];
-
-/// Random weights everywhere, so that no zero-initialised layer (adaRMS gates) hides a path.
-fn model(config: &StPiConfig, device: &Device) -> StPi {
-    config.validate().expect("valid config");
-    config.init(device).map(&mut Noise {
-        std: 0.3,
-        replace: true,
-    })
-}
 
 /// Synthetic inputs whose sample 0 has its first f_4D token (as for a missing view), its last
 /// instruction slot and the last slot of its first caption padded.
@@ -109,7 +100,7 @@ fn the_expert_attends_no_instruction_token_and_nothing_that_sees_prompt_2_or_a_c
     let device = Device::default();
     let config = StPiConfig::tiny();
     let layout = config.layout();
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let noisy = noisy_actions(&config, &device);
     let v = |m: &StPi, plan: &Plan| m.velocity(plan, noisy.clone(), &TAU).into_data();
@@ -166,7 +157,7 @@ fn under_prompt_mask_none_block_2_cannot_see_block_1() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let layout = config.layout();
-    let base = model(&config, &device);
+    let base = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     // Block 2 (s_2 … τ_2) and caption 2, which reads Inter(2).
     let block_2 = (layout.semantic_index(1, 0), layout.semantic + 2);
@@ -191,7 +182,7 @@ fn under_prompt_mask_none_block_2_cannot_see_block_1() {
 fn the_fused_velocity_is_the_tau_weighted_sum_of_the_two_passes() {
     let device = Device::default();
     let config = StPiConfig::tiny();
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let plan = m.plan(&obs, text);
     let noisy = noisy_actions(&config, &device);
@@ -220,7 +211,7 @@ fn the_temporal_head_reads_tau_k_and_no_spatial_head_before_block_k_does() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let k_total = config.shape.prompts;
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let base = m.readout(&m.plan(&obs, text.clone()));
     let temporal: Vec<f32> = base.temporal.to_data().try_to_vec().unwrap();
@@ -264,7 +255,7 @@ fn a_padded_slot_of_one_sample_changes_nothing_in_the_other() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let layout = config.layout();
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let noisy = noisy_actions(&config, &device);
     let run = |text: TextInputs| {
@@ -353,7 +344,7 @@ fn padded_action_steps_change_no_valid_steps_velocity() {
     let config = StPiConfig::tiny();
     let h = config.shape.horizon;
     let valid_steps = h / 2;
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let plan = m.plan(&obs, text);
     // Sample 0 ends its sub-task after `valid_steps` steps; sample 1 fills its chunk.

@@ -10,15 +10,7 @@ use stpi_model::groups::{ALL_GROUPS, Group, parameter_table, set_trainable};
 use stpi_model::paths::{ModulePath, PathVisitor, visit_paths};
 use stpi_model::prompts::PromptMask;
 use stpi_model::stpi::{Observations, StPi, StPiConfig, TextInputs};
-use stpi_model::synthetic::{Noise, synthetic_inputs};
-
-fn model(config: &StPiConfig, device: &Device) -> StPi {
-    config.validate().expect("valid config");
-    config.init(device).map(&mut Noise {
-        std: 0.3,
-        replace: true,
-    })
-}
+use stpi_model::synthetic::{random_model, synthetic_inputs};
 
 const BATCH: usize = 2;
 
@@ -83,7 +75,7 @@ fn a_prompt_sees_earlier_prompts_only_under_causal() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let layout = config.layout();
-    let base = model(&config, &device);
+    let base = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let block = |k: usize| (layout.semantic_index(k, 0), config.shape.semantic + 2);
 
@@ -125,7 +117,7 @@ fn captions_are_seen_only_by_later_tokens_of_their_own_caption() {
     let device = Device::default();
     let config = StPiConfig::tiny();
     let layout = config.layout();
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let a = m.plan(&obs, text.clone()).hidden;
     let mut other = text.clone();
@@ -178,7 +170,7 @@ fn generators_read_only_their_own_prompt_token() {
         (Generators::Spatial, "temporal"),
         (Generators::Temporal, "spatial"),
     ] {
-        let mut m = model(&config, &device);
+        let mut m = random_model(&config, &device);
         m.config.generators = generators;
         let v = |m: &StPi| {
             m.velocity(&m.plan(&obs, text.clone()), noisy.clone(), &tau)
@@ -229,7 +221,7 @@ fn the_temporal_generator_is_causal_over_action_steps() {
     for (generators, earlier_unchanged) in
         [(Generators::Temporal, true), (Generators::Spatial, false)]
     {
-        let mut m = model(&config, &device);
+        let mut m = random_model(&config, &device);
         m.config.generators = generators;
         let plan = m.plan(&obs, text.clone());
         let a = m
@@ -304,7 +296,7 @@ fn only_stage_one_groups_receive_gradients_from_the_stage_one_loss() {
         Group::PromptsSpatial,
         Group::HeadsSpatial,
     ];
-    let m = set_trainable(model(&config, &device), &stage1);
+    let m = set_trainable(random_model(&config, &device), &stage1);
     let (obs, text) = inputs(&config, &device);
     let readout = m.readout(&m.plan(&obs, text));
     let target = Tensor::<3>::zeros(readout.spatial.dims(), &device);
@@ -347,7 +339,7 @@ fn an_euler_step_from_tau_equals_openpis_step_from_one_minus_tau() {
     let device = Device::default();
     let mut config = StPiConfig::tiny();
     config.generators = Generators::Spatial;
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let plan = m.plan(&obs, text);
     let h = config.shape.horizon;
@@ -399,7 +391,7 @@ fn state_tokens_are_attended_like_instruction_tokens() {
     // A budget that holds a short instruction and its state, as `state = "tokens"` grows it.
     config.shape.instruction_tokens = 12;
     let layout = config.layout();
-    let m = model(&config, &device);
+    let m = random_model(&config, &device);
     let (obs, text) = inputs(&config, &device);
     let width = config.shape.instruction_tokens;
     let vocab = config.llm.vocab_size.unwrap() as i64;
