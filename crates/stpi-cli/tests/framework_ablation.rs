@@ -12,7 +12,7 @@ use stpi_train::metrics;
 
 mod support;
 
-use support::{losses, root, scratch, text, train_on};
+use support::{losses, root, scratch, straight_and_resumed, text};
 
 const CONFIG: &str = "configs/ablations/framework-neither.toml";
 
@@ -31,12 +31,7 @@ fn keys(dir: &Path) -> Vec<(String, Vec<u8>)> {
 #[test]
 fn without_decomposition_stage_three_trains_flow_only_and_resumes_exactly() {
     let dir = scratch("framework", "resume");
-    let (straight, split) = (dir.join("straight"), dir.join("split"));
-    train_on(CONFIG, &straight, "flex", &[]);
-    let out = train_on(CONFIG, &split, "flex", &["--stop-after", "3"]);
-    assert!(out.contains("continue with --resume"), "{out}");
-    let out = train_on(CONFIG, &split, "flex", &["--resume"]);
-    assert!(out.contains("at step 3"), "{out}");
+    let (straight, split) = straight_and_resumed(CONFIG, &dir);
 
     let steps = metrics::read(&straight.join("metrics.jsonl")).unwrap();
     assert_eq!(steps.len(), 8);

@@ -11,7 +11,7 @@ use stpi_train::checkpoint;
 
 mod support;
 
-use support::{losses, root, text};
+use support::{losses, root, straight_and_resumed, text};
 
 fn scratch(name: &str) -> PathBuf {
     support::scratch("precision", name)
@@ -88,12 +88,7 @@ fn tensors(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn a_resumed_bf16_run_matches_an_uninterrupted_one_bit_for_bit() {
     let dir = scratch("resume");
     let config = config(&dir, "bf16", 8);
-    let (straight, split) = (dir.join("straight"), dir.join("split"));
-    train(&config, &straight, &[]);
-    let out = train(&config, &split, &["--stop-after", "3"]);
-    assert!(out.contains("continue with --resume"), "{out}");
-    let out = train(&config, &split, &["--resume"]);
-    assert!(out.contains("at step 3"), "{out}");
+    let (straight, split) = straight_and_resumed(config.to_str().unwrap(), &dir);
 
     let (a, b) = (
         checkpoint::latest(&straight).unwrap(),

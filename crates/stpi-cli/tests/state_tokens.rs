@@ -15,7 +15,7 @@ use stpi_train::precision::Precision;
 
 mod support;
 
-use support::{losses, root, scratch, text, train_on};
+use support::{losses, root, scratch, straight_and_resumed, text};
 
 const CONFIG: &str = "configs/smoke/stage3_state.toml";
 
@@ -35,12 +35,7 @@ fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
 #[test]
 fn a_state_token_run_trains_and_resumes_exactly() {
     let dir = scratch("state_tokens", "resume");
-    let (straight, split) = (dir.join("straight"), dir.join("split"));
-    train_on(CONFIG, &straight, "flex", &[]);
-    let out = train_on(CONFIG, &split, "flex", &["--stop-after", "3"]);
-    assert!(out.contains("continue with --resume"), "{out}");
-    let out = train_on(CONFIG, &split, "flex", &["--resume"]);
-    assert!(out.contains("at step 3"), "{out}");
+    let (straight, split) = straight_and_resumed(CONFIG, &dir);
 
     let (a, b) = (
         checkpoint::latest(&straight).unwrap(),

@@ -60,6 +60,19 @@ pub fn train_on(config: &str, run: &Path, device: &str, extra: &[&str]) -> Strin
     text(&out)
 }
 
+/// Trains `config` on Flex twice under `dir`: straight through (`dir/straight`), and stopped
+/// after step 3 then resumed (`dir/split`), checking that the stop and the resume say so.
+/// Returns (straight, split), for the caller to compare.
+pub fn straight_and_resumed(config: &str, dir: &Path) -> (PathBuf, PathBuf) {
+    let (straight, split) = (dir.join("straight"), dir.join("split"));
+    train_on(config, &straight, "flex", &[]);
+    let out = train_on(config, &split, "flex", &["--stop-after", "3"]);
+    assert!(out.contains("continue with --resume"), "{out}");
+    let out = train_on(config, &split, "flex", &["--resume"]);
+    assert!(out.contains("at step 3"), "{out}");
+    (straight, split)
+}
+
 /// Runs `stpi-train <args>` until its step-`step` save has written `file` (the trainer's pause
 /// hook, [`PAUSE_ENV`]) and kills it there with SIGKILL: a crash at that point of the save.
 pub fn train_killed_in_save(args: &[&str], step: usize, file: &str) {
