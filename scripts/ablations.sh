@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 out=${1:-runs/ablations}
 steps=${2:-10}
 cargo build -p stpi-cli --bins
-bin=target/debug
+bin=${CARGO_TARGET_DIR:-target}/debug  # where cargo put the binaries
 mkdir -p "$out"
 table="$out/ablations.md"
 {

@@ -7,7 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 cargo build --workspace --all-targets
-train=target/debug/stpi-train
+# Where cargo put the binaries: CARGO_TARGET_DIR when set, as cargo itself reads it.
+train=${CARGO_TARGET_DIR:-target}/debug/stpi-train
 $train --config configs/smoke/stage1.toml --stage 1 --restart
 $train --config configs/smoke/stage2.toml --stage 2 --restart --init-from runs/smoke/stage1
 $train --config configs/smoke/stage3.toml --stage 3 --restart --init-from runs/smoke/stage2
