@@ -289,9 +289,9 @@ pub struct StepTiming {
     pub planned_peak_mb: f64,
     /// `planned_peak_mb / heap_peak_mb`: within 0.8–1.2 the plan holds.
     pub planned_over_measured: f64,
-    /// The weighted total loss of the last step (every step trains on the same batch), to
-    /// compare precisions after the same number of steps.
-    pub final_loss: f32,
+    /// The weighted total loss of every step, warm-up included (every step trains on the same
+    /// batch from the same weights), to compare precisions step by step.
+    pub losses: Vec<f32>,
 }
 
 /// Full training steps of `config` on a synthetic batch, the trainer's [`train_step`] with
@@ -310,7 +310,7 @@ pub fn training_step(
     let base_heap = allocator::reset_heap_peak();
     let mut replicas = Replicas::new(std::slice::from_ref(device), checkpointing);
     let device = replicas.device(0).clone();
-    // The same weights and batch in every process, so that two runs' final losses compare.
+    // The same weights and batch in every process, so that two runs' losses compare.
     device.seed(0);
     let precision = Precision {
         frozen: precision::Dtype::F32,
@@ -332,7 +332,7 @@ pub fn training_step(
     let lr = |_: &str| 1e-4;
     let watch = Stopwatch::new(&device);
     let (mut total, mut forward, mut backward, mut update) = (vec![], vec![], vec![], vec![]);
-    let mut final_loss = f32::NAN;
+    let mut losses = Vec::with_capacity(warmup + iters);
     for step in 0..warmup + iters {
         let spec = Step {
             index: step as u64,
@@ -354,7 +354,7 @@ pub fn training_step(
         )
         .expect("synthetic batch shapes match the config");
         let [t_forward, t_backward, t_update] = watch.laps();
-        final_loss = report.metrics(1, "", 0.0, 1.0).loss;
+        losses.push(report.metrics(1, "", 0.0, 1.0).loss);
         if step >= warmup {
             total.push(ms(start));
             forward.push(t_forward);
@@ -384,7 +384,7 @@ pub fn training_step(
         heap_peak_mb,
         planned_peak_mb,
         planned_over_measured: planned_peak_mb / heap_peak_mb,
-        final_loss,
+        losses,
     }
 }
 
