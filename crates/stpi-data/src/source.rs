@@ -13,7 +13,7 @@ use crate::sample::{
     Sample, SampleConfig, assemble, assemble_scene, grounding_index, sample_frames,
 };
 use crate::scannet::ScanNetDataset;
-use crate::sidecar::Subtask;
+use crate::sidecar::{Subtask, SubtaskSidecar};
 use crate::subtasks::{SubtaskMode, read_sidecar, whole_episode};
 
 pub trait SampleSource: Send + Sync {
@@ -56,6 +56,38 @@ impl EpisodeReader {
         }
     }
 
+    /// The reader without views: its episodes hold the tables only ([`LeRobotDataset::without_views`]).
+    pub fn without_views(self) -> Self {
+        match self {
+            EpisodeReader::LeRobot(d) => EpisodeReader::LeRobot(d.without_views()),
+            EpisodeReader::Rlds(mut d, refs) => {
+                d.config.views.clear();
+                EpisodeReader::Rlds(d, refs)
+            }
+        }
+    }
+
+    /// Episode positions in groups that [`read_group`](Self::read_group) reads together
+    /// ([`LeRobotDataset::shared_reads`]; an RLDS record is its own group).
+    pub fn shared_reads(&self) -> Result<Vec<Vec<usize>>> {
+        match self {
+            EpisodeReader::LeRobot(d) => d.shared_reads(),
+            EpisodeReader::Rlds(_, refs) => Ok((0..refs.len()).map(|p| vec![p]).collect()),
+        }
+    }
+
+    /// Episodes `positions`, validated, in the order given.
+    pub fn read_group(&self, positions: &[usize]) -> Result<Vec<Episode>> {
+        let episodes = match self {
+            EpisodeReader::LeRobot(d) => d.read_episodes_unvalidated(positions)?,
+            EpisodeReader::Rlds(..) => positions
+                .iter()
+                .map(|&p| self.read_unvalidated(p))
+                .collect::<Result<_>>()?,
+        };
+        episodes.into_iter().map(Episode::validated).collect()
+    }
+
     pub fn read(&self, pos: usize) -> Result<Episode> {
         self.read_unvalidated(pos)?.validated()
     }
@@ -77,6 +109,44 @@ impl EpisodeReader {
     }
 }
 
+/// Where an episode reader's sub-tasks come from: its sidecar, or each whole episode.
+pub struct SubtaskSource(Option<SubtaskSidecar>);
+
+impl SubtaskSource {
+    /// `mode` says where the sub-tasks come from ([`crate::subtasks`]); `sidecar_path` is the
+    /// sidecar's, default `<root>/meta/subtasks.jsonl`.
+    pub fn read(
+        reader: &EpisodeReader,
+        sidecar_path: Option<PathBuf>,
+        mode: SubtaskMode,
+    ) -> Result<Self> {
+        Ok(SubtaskSource(match mode {
+            SubtaskMode::Sidecar => {
+                let path = sidecar_path.unwrap_or_else(|| reader.default_sidecar());
+                Some(read_sidecar(&path)?)
+            }
+            SubtaskMode::Episode => None,
+        }))
+    }
+
+    /// The sub-tasks of `episode`, checked against its length.
+    pub fn of(&self, episode: &Episode) -> Result<Vec<Subtask>> {
+        match &self.0 {
+            Some(sidecar) => {
+                if let Some(first) = sidecar
+                    .check_episode(&episode.key, episode.len())
+                    .into_iter()
+                    .next()
+                {
+                    return Err(first);
+                }
+                Ok(sidecar.get(&episode.key).unwrap_or_default().to_vec())
+            }
+            None => whole_episode(episode),
+        }
+    }
+}
+
 /// How many decoded episodes an [`EpisodeSource`] keeps: enough for the loader's workers to
 /// share the episodes of neighbouring samples without holding a whole dataset.
 const EPISODE_CACHE: usize = 16;
@@ -91,38 +161,18 @@ pub struct EpisodeSource {
 }
 
 impl EpisodeSource {
-    /// Reads every episode once (validating it against its sub-tasks) to index the samples.
-    /// `mode` says where the sub-tasks come from ([`crate::subtasks`]); `sidecar_path` is
-    /// the sidecar's, default `<root>/meta/subtasks.jsonl`.
+    /// Reads every episode once (validating it against its sub-tasks) to index the samples;
+    /// `sidecar_path` and `mode` as [`SubtaskSource::read`] takes them.
     pub fn open(
         reader: EpisodeReader,
         sidecar_path: Option<PathBuf>,
         mode: SubtaskMode,
     ) -> Result<Self> {
-        let sidecar = match mode {
-            SubtaskMode::Sidecar => {
-                let path = sidecar_path.unwrap_or_else(|| reader.default_sidecar());
-                Some(read_sidecar(&path)?)
-            }
-            SubtaskMode::Episode => None,
-        };
+        let source = SubtaskSource::read(&reader, sidecar_path, mode)?;
         let mut subtasks = Vec::new();
         let mut index = Vec::new();
         for pos in 0..reader.count() {
-            let episode = reader.read(pos)?;
-            let mine = match &sidecar {
-                Some(sidecar) => {
-                    if let Some(first) = sidecar
-                        .check_episode(&episode.key, episode.len())
-                        .into_iter()
-                        .next()
-                    {
-                        return Err(first);
-                    }
-                    sidecar.get(&episode.key).unwrap_or_default().to_vec()
-                }
-                None => whole_episode(&episode)?,
-            };
+            let mine = source.of(&reader.read(pos)?)?;
             index.extend(sample_frames(&mine).map(|f| (pos, f)));
             subtasks.push(mine);
         }

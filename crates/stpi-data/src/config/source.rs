@@ -11,7 +11,7 @@ use crate::error::{DataError, Location, Result};
 use crate::lerobot::{LeRobotConfig, LeRobotDataset};
 use crate::rlds::{RldsConfig, RldsDataset};
 use crate::scannet::{ScanNetConfig, ScanNetDataset};
-use crate::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource};
+use crate::source::{EpisodeReader, EpisodeSource, SampleSource, ScanNetSource, SubtaskSource};
 use crate::state::StateConfig;
 use crate::subtasks::SubtaskMode;
 
@@ -114,6 +114,24 @@ impl SourceConfig {
 
     /// Opens an episode source (LeRobot, RLDS); `None` for ScanNet, which has no episodes.
     pub fn open_episodes(&self) -> Result<Option<EpisodeSource>> {
+        match self.episode_reader()? {
+            Some((reader, sidecar, mode)) => EpisodeSource::open(reader, sidecar, mode).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// The source's episode tables without views, and where their sub-tasks come from:
+    /// what the statistics read (`None` for ScanNet).
+    pub fn open_tables(&self) -> Result<Option<(EpisodeReader, SubtaskSource)>> {
+        let Some((reader, sidecar, mode)) = self.episode_reader()? else {
+            return Ok(None);
+        };
+        let source = SubtaskSource::read(&reader, sidecar, mode)?;
+        Ok(Some((reader.without_views(), source)))
+    }
+
+    /// The episode reader, sidecar path and sub-task mode of an episode source.
+    fn episode_reader(&self) -> Result<Option<(EpisodeReader, Option<PathBuf>, SubtaskMode)>> {
         let (reader, sidecar, mode) = match self {
             SourceConfig::Lerobot {
                 path,
@@ -145,7 +163,7 @@ impl SourceConfig {
             }
             SourceConfig::Scannet { .. } => return Ok(None),
         };
-        EpisodeSource::open(reader, sidecar.clone(), mode).map(Some)
+        Ok(Some((reader, sidecar.clone(), mode)))
     }
 
     pub fn open(&self) -> Result<Arc<dyn SampleSource>> {

@@ -3,6 +3,7 @@
 //! its views as PNG bytes or as times in an MP4. The same for v2.1 and v3.0 once the files are
 //! found.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use parquet::record::Field;
@@ -52,25 +53,62 @@ impl LeRobotDataset {
 
     /// Reads an episode without [`Episode::validate`], so `check` can list all its problems.
     pub fn read_episode_unvalidated(&self, i: usize) -> Result<Episode> {
-        let meta = self.episodes.get(i).ok_or_else(|| {
-            DataError::invalid(
-                Location::at(&self.root),
-                format!("an episode position below {}", self.episodes.len()),
-                i.to_string(),
-            )
-        })?;
-        let key = EpisodeKey::Index(meta.index);
-        let path = self.data_path(meta)?;
+        let mut episodes = self.read_episodes_unvalidated(&[i])?;
+        Ok(episodes.remove(0))
+    }
+
+    /// Reads episodes `positions` of one data file (a group of [`LeRobotDataset::shared_reads`])
+    /// from one read of the file's rows, without [`Episode::validate`]; in the order given.
+    pub fn read_episodes_unvalidated(&self, positions: &[usize]) -> Result<Vec<Episode>> {
+        let metas = positions
+            .iter()
+            .map(|&i| {
+                self.episodes.get(i).ok_or_else(|| {
+                    DataError::invalid(
+                        Location::at(&self.root),
+                        format!("an episode position below {}", self.episodes.len()),
+                        i.to_string(),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let path = match metas.first() {
+            Some(first) => self.data_path(first)?,
+            None => return Ok(Vec::new()),
+        };
         // Rows are still matched by episode_index below: the range only picks row groups.
-        let table = Table::read_rows(&path, Some(&self.data_columns()), meta.rows.clone())?;
-        let rows = episode_rows(&table, &path, key.clone(), meta)?;
-        let per_frame = self.per_frame(&rows)?;
-        let instruction = self.instruction(&rows)?;
-        let views = self.views(&rows, meta, &per_frame.timestamps)?;
+        let span = metas.iter().map(|m| m.rows.clone()).reduce(|a, b| {
+            a.zip(b)
+                .map(|(a, b)| a.start.min(b.start)..a.end.max(b.end))
+        });
+        let table = Table::read_rows(&path, Some(&self.data_columns()), span.flatten())?;
+        let by_episode = rows_by_episode(&table)?;
+        metas
+            .into_iter()
+            .map(|meta| {
+                let here = self.data_path(meta)?;
+                if here != path {
+                    return Err(DataError::invalid(
+                        Location::at(&path).episode(EpisodeKey::Index(meta.index)),
+                        "episodes of one data file in a shared read",
+                        here.display().to_string(),
+                    ));
+                }
+                let rows = by_episode.get(&meta.index).map_or(&[][..], Vec::as_slice);
+                self.episode(&episode_rows(&table, &path, rows, meta)?, meta)
+            })
+            .collect()
+    }
+
+    /// The episode `rows` hold.
+    fn episode(&self, rows: &Rows, meta: &EpisodeMeta) -> Result<Episode> {
+        let per_frame = self.per_frame(rows)?;
+        let instruction = self.instruction(rows)?;
+        let views = self.views(rows, meta, &per_frame.timestamps)?;
         Ok(Episode {
-            key,
+            key: rows.key.clone(),
             instruction,
-            source: path,
+            source: rows.path.to_path_buf(),
             fps: self.info.fps,
             timestamps: per_frame.timestamps,
             ee_poses: per_frame.ee_poses,
@@ -217,21 +255,32 @@ impl LeRobotDataset {
     }
 }
 
-/// The rows of episode `meta` in `table`, in frame order: exactly `meta.length` of them with
-/// frame indices 0, 1, … (v3.0 files hold many episodes; v2.1 files one, but checking costs
-/// nothing).
+/// The table's row numbers per episode_index, in file order (rows with a negative index belong
+/// to no episode).
+fn rows_by_episode(table: &Table) -> Result<BTreeMap<u64, Vec<usize>>> {
+    let mut by_episode: BTreeMap<u64, Vec<usize>> = BTreeMap::new();
+    for r in 0..table.rows.len() {
+        if let Ok(episode) = u64::try_from(int_cell(table, r, EPISODE_INDEX)?) {
+            by_episode.entry(episode).or_default().push(r);
+        }
+    }
+    Ok(by_episode)
+}
+
+/// The rows of episode `meta` (row numbers `mine` of `table`), in frame order: exactly
+/// `meta.length` of them with frame indices 0, 1, … (v3.0 files hold many episodes; v2.1
+/// files one, but checking costs nothing).
 fn episode_rows<'t>(
     table: &'t Table,
     path: &'t Path,
-    key: EpisodeKey,
+    mine: &[usize],
     meta: &EpisodeMeta,
 ) -> Result<Rows<'t>> {
-    let mut rows: Vec<(i64, &Vec<Field>)> = Vec::new();
-    for (r, row) in table.rows.iter().enumerate() {
-        if u64::try_from(int_cell(table, r, EPISODE_INDEX)?) == Ok(meta.index) {
-            rows.push((int_cell(table, r, FRAME_INDEX)?, row));
-        }
-    }
+    let key = EpisodeKey::Index(meta.index);
+    let mut rows = mine
+        .iter()
+        .map(|&r| Ok((int_cell(table, r, FRAME_INDEX)?, &table.rows[r])))
+        .collect::<Result<Vec<(i64, &Vec<Field>)>>>()?;
     rows.sort_by_key(|(fi, _)| *fi);
     let rows = Rows {
         table,

@@ -257,6 +257,44 @@ impl LeRobotDataset {
         Ok((self.root.join(rel), offset))
     }
 
+    /// The dataset without its views and depth: episodes read from it hold the table only,
+    /// and reading one opens no video and reads no image column (the statistics need neither).
+    pub fn without_views(mut self) -> Self {
+        self.config.views.clear();
+        self.config.depth.clear();
+        self
+    }
+
+    /// Episode positions grouped so that each group is read with one
+    /// [`read_episodes_unvalidated`](Self::read_episodes_unvalidated): the episodes whose rows
+    /// share a row group of a data file. A v3.0 file written in one row group (as LeRobot's
+    /// v2.1 → v3.0 conversion and `aggregate` write it) is then decoded once, not once per
+    /// episode it holds. Groups are in order of their first position.
+    pub fn shared_reads(&self) -> Result<Vec<Vec<usize>>> {
+        let mut by_file: BTreeMap<PathBuf, Vec<usize>> = BTreeMap::new();
+        for (pos, meta) in self.episodes.iter().enumerate() {
+            by_file.entry(self.data_path(meta)?).or_default().push(pos);
+        }
+        let mut groups = Vec::new();
+        for (path, positions) in by_file {
+            let ranges: Option<Vec<_>> = positions
+                .iter()
+                .map(|&p| self.episodes[p].rows.clone())
+                .collect();
+            match (self.version, ranges) {
+                (Version::V30, Some(ranges)) => {
+                    let starts = table::Table::row_group_starts(&path)?;
+                    groups.extend(sharing_row_groups(&positions, &ranges, &starts));
+                }
+                // v2.1: a file per episode; v3.0 without row ranges: each read is the whole file.
+                (Version::V21, _) => groups.extend(positions.into_iter().map(|p| vec![p])),
+                (Version::V30, None) => groups.push(positions),
+            }
+        }
+        groups.sort_by_key(|g| g.first().copied());
+        Ok(groups)
+    }
+
     /// `meta/stats.json` (v2.0, v3.0), if present.
     pub fn stats(&self) -> Result<Option<serde_json::Value>> {
         let path = self.root.join("meta/stats.json");
@@ -265,6 +303,32 @@ impl LeRobotDataset {
         }
         parse_json(&path, &read_text(&path)?).map(Some)
     }
+}
+
+/// `positions` (with their row `ranges` in one file whose row groups start at `starts`)
+/// grouped where their row groups overlap.
+fn sharing_row_groups(
+    positions: &[usize],
+    ranges: &[std::ops::Range<u64>],
+    starts: &[u64],
+) -> Vec<Vec<usize>> {
+    let group_of = |row: u64| starts.partition_point(|&s| s <= row).saturating_sub(1);
+    let mut order: Vec<usize> = (0..positions.len()).collect();
+    order.sort_by_key(|&i| ranges[i].start);
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut last_group = None;
+    for i in order {
+        let (first, last) = (
+            group_of(ranges[i].start),
+            group_of(ranges[i].end.saturating_sub(1).max(ranges[i].start)),
+        );
+        match groups.last_mut() {
+            Some(group) if last_group.is_some_and(|g| first <= g) => group.push(positions[i]),
+            _ => groups.push(vec![positions[i]]),
+        }
+        last_group = Some(last_group.map_or(last, |g: usize| g.max(last)));
+    }
+    groups
 }
 
 /// The config's features must exist with a usable dtype and shape; returns where the pose
@@ -342,5 +406,30 @@ fn depth_encoding(info: &Info, info_path: &Path, key: &str) -> Result<DepthEncod
             "\"mm\" for a 16-bit depth image",
             format!("{other:?}"),
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sharing_row_groups;
+
+    #[test]
+    fn episodes_sharing_a_row_group_are_read_together() {
+        // Positions 0..4 with 10 rows each, in a file whose rows start at 0.
+        let ranges: Vec<_> = (0..4u64).map(|e| e * 10..e * 10 + 10).collect();
+        let positions = [0, 1, 2, 3];
+        // One row group per episode (LeRobot's recorder): each alone.
+        let each = sharing_row_groups(&positions, &ranges, &[0, 10, 20, 30]);
+        assert_eq!(each, [vec![0], vec![1], vec![2], vec![3]]);
+        // One row group for the file (its v2.1 → v3.0 conversion): one read.
+        let one = sharing_row_groups(&positions, &ranges, &[0]);
+        assert_eq!(one, [vec![0, 1, 2, 3]]);
+        // Groups of 15 rows: episode 1 (rows 10..20) spans groups 0 and 1, episode 2 lies in
+        // group 1, episode 3 in group 2 only from row 30 on (group 2 is 30..45).
+        let mixed = sharing_row_groups(&positions, &ranges, &[0, 15, 30]);
+        assert_eq!(mixed, [vec![0, 1, 2], vec![3]]);
+        // Positions need not be in row order.
+        let shuffled = sharing_row_groups(&[7, 5], &[10..20, 0..10], &[0, 10]);
+        assert_eq!(shuffled, [vec![5], vec![7]]);
     }
 }

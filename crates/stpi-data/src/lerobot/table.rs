@@ -57,6 +57,12 @@ fn projection(path: &Path, fields: &[Arc<Type>], columns: Option<&[&str]>) -> Re
         .map_err(|e| parquet_error(path, e))
 }
 
+/// A reader of the file that has read its footer only.
+fn footer(path: &Path) -> Result<SerializedFileReader<File>> {
+    let file = File::open(path).map_err(|e| DataError::io(Location::at(path), e))?;
+    SerializedFileReader::new(file).map_err(|e| parquet_error(path, e))
+}
+
 impl Table {
     /// Reads `columns` (all when `None`); a requested column the file lacks is an error.
     pub fn read(path: &Path, columns: Option<&[&str]>) -> Result<Self> {
@@ -72,8 +78,7 @@ impl Table {
         columns: Option<&[&str]>,
         rows: Option<std::ops::Range<u64>>,
     ) -> Result<Self> {
-        let file = File::open(path).map_err(|e| DataError::io(Location::at(path), e))?;
-        let reader = SerializedFileReader::new(file).map_err(|e| parquet_error(path, e))?;
+        let reader = footer(path)?;
         let file_meta = reader.metadata().file_metadata();
         let metadata = file_meta
             .key_value_metadata()
@@ -125,8 +130,7 @@ impl Table {
 
     /// The names of the file's top-level columns, from its footer alone.
     pub fn column_names(path: &Path) -> Result<Vec<String>> {
-        let file = File::open(path).map_err(|e| DataError::io(Location::at(path), e))?;
-        let reader = SerializedFileReader::new(file).map_err(|e| parquet_error(path, e))?;
+        let reader = footer(path)?;
         Ok(reader
             .metadata()
             .file_metadata()
@@ -135,6 +139,18 @@ impl Table {
             .iter()
             .map(|f| f.name().to_string())
             .collect())
+    }
+
+    /// The first row of each of the file's row groups, from its footer alone.
+    pub fn row_group_starts(path: &Path) -> Result<Vec<u64>> {
+        let reader = footer(path)?;
+        let mut start = 0u64;
+        let mut starts = Vec::new();
+        for group in reader.metadata().row_groups() {
+            starts.push(start);
+            start += u64::try_from(group.num_rows()).unwrap_or(0);
+        }
+        Ok(starts)
     }
 
     pub fn column(&self, name: &str) -> Result<usize> {
