@@ -3,16 +3,19 @@
 //! normalisations of SPEC §3.9: quantile (π0.5: q01/q99 → [−1, 1]) and z-score.
 
 use std::collections::BTreeMap;
-use std::ops::Range;
+use std::num::NonZeroUsize;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc;
 
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::actions::action_at;
+use crate::actions::{ACTION_REAL_DIM, action_at};
 use crate::config::{DataConfig, Normalization};
 use crate::episode::Episode;
 use crate::error::{DataError, Location, Result, parse_json, read_text};
-use crate::source::EpisodeSource;
+use crate::sidecar::Subtask;
+use crate::source::{EpisodeReader, SubtaskSource};
 
 /// Added to the denominators, as openpi does, so a constant dimension does not divide by zero.
 const EPS: f64 = 1e-6;
@@ -174,35 +177,167 @@ impl DimStats {
     }
 }
 
-/// Adds the real action dims of every valid action step (each frame of a sub-task that has a
-/// next frame: the steps a chunk can contain) of an episode source to `into`.
-pub fn gather_actions(
-    source: &EpisodeSource,
-    progress: &ProgressBar,
-    into: &mut Columns,
-) -> Result<()> {
-    for_each_subtask(source, progress, |episode, frames| {
-        for action in frames.filter_map(|i| action_at(episode, i)) {
-            into.push(&action);
+/// The vectors the statistics come from, over every episode source of a run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Gathered {
+    /// The real action dims of every valid action step: each frame of a sub-task that has a
+    /// next frame (the steps a chunk can contain).
+    pub actions: Columns,
+    /// The state of every frame that can be a sample's current frame (each frame of a
+    /// sub-task). One `state` entry serves the whole run, as in openpi, so every source's
+    /// state must have the width of the first.
+    pub states: Columns,
+}
+
+/// One episode's share of [`Gathered`].
+struct EpisodeVectors {
+    /// The episode, for messages.
+    at: Location,
+    actions: Vec<[f64; ACTION_REAL_DIM]>,
+    states: Vec<Vec<f64>>,
+}
+
+impl EpisodeVectors {
+    fn of(episode: &Episode, subtasks: &[Subtask]) -> Self {
+        let mut vectors = EpisodeVectors {
+            at: Location::at(&episode.source).episode(episode.key.clone()),
+            actions: Vec::new(),
+            states: Vec::new(),
+        };
+        for frames in subtasks.iter().map(|s| s.start_frame..s.end_frame) {
+            let actions = frames.clone().filter_map(|i| action_at(episode, i));
+            vectors.actions.extend(actions);
+            let states = episode.state.get(frames).unwrap_or_default();
+            vectors.states.extend(states.iter().cloned());
+        }
+        vectors
+    }
+}
+
+/// The threads the statistics use unless told: one per core.
+pub fn all_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, NonZeroUsize::get)
+}
+
+impl Gathered {
+    /// Gathers over every episode source of `data` on `workers` threads, counting episodes on
+    /// `progress`. Episodes are read in parallel but their vectors are appended in episode
+    /// order, so the statistics are bit for bit those of one thread. Each episode's table is
+    /// read once for its actions and its state (episodes sharing a parquet row group in one
+    /// read), its views never: no video is opened, no image column read.
+    pub fn of(data: &DataConfig, workers: usize, progress: &ProgressBar) -> Result<Self> {
+        let mut gathered = Gathered::default();
+        for source in &data.sources {
+            if let Some((reader, subtasks)) = source.open_tables()? {
+                gathered.add_source(&reader, &subtasks, workers, progress)?;
+            }
+        }
+        Ok(gathered)
+    }
+
+    /// Adds the vectors of every episode `reader` holds, as [`Gathered::of`] does for each
+    /// source (`reader` is best [`EpisodeReader::without_views`]).
+    pub fn add_source(
+        &mut self,
+        reader: &EpisodeReader,
+        subtasks: &SubtaskSource,
+        workers: usize,
+        progress: &ProgressBar,
+    ) -> Result<()> {
+        read_in_order(reader, subtasks, workers, progress, |e| self.add(e))
+    }
+
+    fn add(&mut self, episode: EpisodeVectors) -> Result<()> {
+        for action in &episode.actions {
+            self.actions.push(action);
+        }
+        for state in &episode.states {
+            if !self.states.is_empty() && state.len() != self.states.width() {
+                return Err(DataError::invalid(
+                    episode.at.field("[data.sources.state]"),
+                    format!(
+                        "a state of {} values, as the sources before it (one `state` entry \
+                         in norm_stats.json)",
+                        self.states.width()
+                    ),
+                    format!("{} values", state.len()),
+                ));
+            }
+            self.states.push(state);
         }
         Ok(())
+    }
+}
+
+/// Each episode's vectors, by position; a group that cannot be read fails at its first one.
+type GroupVectors = Vec<(usize, Result<EpisodeVectors>)>;
+
+/// Hands the vectors of every episode of `reader` to `take` in position order, read on
+/// `workers` threads that take the reader's shared-read groups in turn. The first error in
+/// position order ends it, as a serial loop would.
+fn read_in_order(
+    reader: &EpisodeReader,
+    subtasks: &SubtaskSource,
+    workers: usize,
+    progress: &ProgressBar,
+    take: impl FnMut(EpisodeVectors) -> Result<()>,
+) -> Result<()> {
+    let groups = reader.shared_reads()?;
+    progress.inc_length(reader.count() as u64);
+    let next = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        let (send, receive) = mpsc::channel::<GroupVectors>();
+        for _ in 0..workers.max(1) {
+            let (send, next, groups) = (send.clone(), &next, &groups);
+            scope.spawn(move || {
+                while let Some(positions) = groups.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let vectors = group_vectors(reader, subtasks, positions);
+                    progress.inc(positions.len() as u64);
+                    // The receiver is gone once an error ended the gathering.
+                    if send.send(vectors).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(send);
+        merge_in_order(receive, take)
     })
 }
 
-/// Runs `f` on every sub-task's frames of every episode of `source`, an episode (its table, no
-/// images) read once, counting episodes on `progress`.
-fn for_each_subtask(
-    source: &EpisodeSource,
-    progress: &ProgressBar,
-    mut f: impl FnMut(&Episode, Range<usize>) -> Result<()>,
+fn group_vectors(
+    reader: &EpisodeReader,
+    subtasks: &SubtaskSource,
+    positions: &[usize],
+) -> GroupVectors {
+    match reader.read_group(positions) {
+        Ok(episodes) => positions
+            .iter()
+            .zip(episodes)
+            .map(|(&pos, episode)| {
+                let vectors = subtasks
+                    .of(&episode)
+                    .map(|mine| EpisodeVectors::of(&episode, &mine));
+                (pos, vectors)
+            })
+            .collect(),
+        Err(e) => vec![(positions.iter().copied().min().unwrap_or(0), Err(e))],
+    }
+}
+
+/// Hands the vectors arriving on `receive` to `take` in position order.
+fn merge_in_order(
+    receive: mpsc::Receiver<GroupVectors>,
+    mut take: impl FnMut(EpisodeVectors) -> Result<()>,
 ) -> Result<()> {
-    progress.set_length(source.episode_count() as u64);
-    for pos in 0..source.episode_count() {
-        let episode = source.episode(pos)?;
-        for s in source.subtasks(pos) {
-            f(&episode, s.start_frame..s.end_frame)?;
+    let mut pending = BTreeMap::new();
+    let mut want = 0;
+    for group in receive {
+        pending.extend(group);
+        while let Some(vectors) = pending.remove(&want) {
+            take(vectors?)?;
+            want += 1;
         }
-        progress.inc(1);
     }
     Ok(())
 }
@@ -215,42 +350,8 @@ pub fn state_stats(data: &DataConfig, progress: &ProgressBar) -> Result<Option<D
         let mut file: NormStats = parse_json(path, &read_text(path)?)?;
         return Ok(file.norm_stats.remove("state"));
     }
-    let mut states = Columns::default();
-    for source in &data.sources {
-        if let Some(episodes) = source.open_episodes()? {
-            gather_states(&episodes, progress, &mut states)?;
-        }
-    }
+    let states = Gathered::of(data, all_cores(), progress)?.states;
     Ok((!states.is_empty()).then(|| DimStats::compute(states)))
-}
-
-/// Adds the state of every frame that can be a sample's current frame (each frame of a
-/// sub-task) of an episode source to `into`. One `state` entry serves the whole run, as in
-/// openpi, so every source's state must have the width of the first.
-pub fn gather_states(
-    source: &EpisodeSource,
-    progress: &ProgressBar,
-    into: &mut Columns,
-) -> Result<()> {
-    for_each_subtask(source, progress, |episode, frames| {
-        for state in episode.state.get(frames).unwrap_or_default() {
-            if !into.is_empty() && state.len() != into.width() {
-                return Err(DataError::invalid(
-                    Location::at(&episode.source)
-                        .episode(episode.key.clone())
-                        .field("[data.sources.state]"),
-                    format!(
-                        "a state of {} values, as the sources before it (one `state` entry \
-                         in norm_stats.json)",
-                        into.width()
-                    ),
-                    format!("{} values", state.len()),
-                ));
-            }
-            into.push(state);
-        }
-        Ok(())
-    })
 }
 
 #[cfg(test)]

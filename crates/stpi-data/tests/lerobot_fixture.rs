@@ -12,11 +12,11 @@ use stpi_data::image_io::{RgbImage, frames_rgb};
 use stpi_data::lerobot::info::Version;
 use stpi_data::lerobot::table::{Table, as_i64};
 use stpi_data::lerobot::{LeRobotConfig, LeRobotDataset};
-use stpi_data::normalize::{Columns, DimStats, gather_actions};
+use stpi_data::normalize::{DimStats, Gathered};
 use stpi_data::rlds::{RldsConfig, RldsDataset};
 use stpi_data::sample::{SampleConfig, assemble};
 use stpi_data::sidecar::SubtaskSidecar;
-use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource};
+use stpi_data::source::{EpisodeReader, EpisodeSource, SampleSource, SubtaskSource};
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::{EpisodeKey, Location};
 
@@ -291,10 +291,13 @@ fn normalised_fixture_actions_vary_within_an_episode() {
         ("droid_rlds", EpisodeReader::Rlds(rlds, refs)),
     ];
     for (name, reader) in readers {
+        let subtasks = SubtaskSource::read(&reader, None, SubtaskMode::Sidecar).unwrap();
+        let mut gathered = Gathered::default();
+        gathered
+            .add_source(&reader, &subtasks, 1, &ProgressBar::hidden())
+            .unwrap();
+        let stats = DimStats::compute(gathered.actions);
         let source = EpisodeSource::open(reader, None, SubtaskMode::Sidecar).unwrap();
-        let mut columns = Columns::default();
-        gather_actions(&source, &ProgressBar::hidden(), &mut columns).unwrap();
-        let stats = DimStats::compute(columns);
         // Only Δθx, Δθy (roll π and pitch 0 throughout) and Δt (a fixed frame rate) are
         // constant; Δx, Δy, Δz, Δθz and the gripper move.
         assert_eq!(stats.near_constant(), [3, 4, 7], "{name}: {stats:?}");

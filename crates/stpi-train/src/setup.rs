@@ -11,7 +11,7 @@ use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use stpi_config::StateInput;
 use stpi_data::loader::{Cursor, Loader, Mixture};
-use stpi_data::normalize::{Columns, DimStats, NormStats, gather_actions, gather_states};
+use stpi_data::normalize::{DimStats, Gathered, NormStats, all_cores};
 use stpi_data::subtasks::SubtaskMode;
 use stpi_data::tokenize::TextTokenizer;
 use stpi_model::groups::{ALL_GROUPS, Group};
@@ -552,13 +552,10 @@ fn compute_norm_stats(config: &TrainConfig) -> Result<NormStats, TrainError> {
         })?;
         return parse_norm_stats(path, &text);
     }
-    let (mut rows, mut states) = (Columns::default(), Columns::default());
-    for source in &config.data.sources {
-        if let Some(episodes) = source.open_episodes()? {
-            gather_actions(&episodes, &ProgressBar::hidden(), &mut rows)?;
-            gather_states(&episodes, &ProgressBar::hidden(), &mut states)?;
-        }
-    }
+    let Gathered {
+        actions: rows,
+        states,
+    } = Gathered::of(&config.data, all_cores(), &ProgressBar::hidden())?;
     let mut stats = BTreeMap::new();
     if !states.is_empty() {
         stats.insert("state".to_string(), DimStats::compute(states));

@@ -1,5 +1,6 @@
 //! `stpi-data`: look at training data the way the trainer will see it.
 
+use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -10,9 +11,7 @@ use stpi_data::check::{Mapping, check, detect};
 use stpi_data::config::{DataFile, StateInput};
 use stpi_data::image_io::RgbImage;
 use stpi_data::loader::{LoaderConfig, Mixture};
-use stpi_data::normalize::{
-    Columns, DimStats, NormStats, gather_actions, gather_states, state_stats,
-};
+use stpi_data::normalize::{DimStats, Gathered, NormStats, all_cores, state_stats};
 use stpi_data::preview::Preview;
 use stpi_data::sample::{Sample, SampleConfig};
 use stpi_data::source::SampleSource;
@@ -90,13 +89,18 @@ enum Command {
     /// Compute action normalisation statistics (mean, std, q01, q99 per dimension) over every
     /// valid action step of the config's episode sources, and warn about near-constant
     /// dimensions that would blow up quantile normalisation. Sources with a `state` table add
-    /// `state` statistics over every frame a sample can start at.
+    /// `state` statistics over every frame a sample can start at. Only the episodes' tables
+    /// are read, never their images or videos.
     Stats {
         /// A training or data config.
         config: PathBuf,
         /// Where to write norm_stats.json.
         #[arg(long, default_value = "norm_stats.json")]
         out: PathBuf,
+        /// Threads reading episodes in parallel [default: one per core]; the statistics are
+        /// the same for any number.
+        #[arg(long)]
+        workers: Option<NonZeroUsize>,
     },
     /// Draw one sample as a PNG contact sheet: rows are the window frames oldest → current,
     /// columns the views, each frame letterboxed as the model sees it, under a header with the
@@ -445,15 +449,12 @@ fn run_preview(
 
 const ACTION_NAMES: [&str; 8] = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper", "dt"];
 
-fn run_stats(path: &Path, out: &Path) -> Result<(), DataError> {
+fn run_stats(path: &Path, out: &Path, workers: usize) -> Result<(), DataError> {
     let file = DataFile::load(path)?;
-    let (mut rows, mut states) = (Columns::default(), Columns::default());
-    for source in &file.data.sources {
-        if let Some(episodes) = source.open_episodes()? {
-            gather_actions(&episodes, &progress("episodes"), &mut rows)?;
-            gather_states(&episodes, &progress("states"), &mut states)?;
-        }
-    }
+    let Gathered {
+        actions: rows,
+        states,
+    } = Gathered::of(&file.data, workers, &progress("episodes"))?;
     if rows.is_empty() {
         return Err(DataError::invalid(
             Location::at(path).field("data.sources"),
@@ -518,8 +519,15 @@ fn main() -> ExitCode {
             .and_then(|slots| run_sample(&config, index, json, slots))
             .map(|()| true)
             .map_err(Into::into),
-        Command::Stats { config, out } => {
-            run_stats(&config, &out).map(|()| true).map_err(Into::into)
+        Command::Stats {
+            config,
+            out,
+            workers,
+        } => {
+            let workers = workers.map_or_else(all_cores, NonZeroUsize::get);
+            run_stats(&config, &out, workers)
+                .map(|()| true)
+                .map_err(Into::into)
         }
         Command::Preview {
             dataset,
