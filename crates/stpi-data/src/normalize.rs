@@ -414,6 +414,50 @@ mod tests {
     }
 
     #[test]
+    fn episodes_arriving_out_of_order_are_merged_in_position_order() {
+        let vectors = |pos: usize| {
+            let at = Location::at("x").episode(crate::error::EpisodeKey::Index(pos as u64));
+            Ok(EpisodeVectors {
+                at,
+                actions: vec![[pos as f64; ACTION_REAL_DIM]],
+                states: vec![vec![pos as f64]],
+            })
+        };
+        let run = |groups: Vec<GroupVectors>| {
+            let (send, receive) = mpsc::channel();
+            for group in groups {
+                send.send(group).unwrap();
+            }
+            drop(send);
+            let mut seen = Vec::new();
+            let result = merge_in_order(receive, |e| {
+                seen.push(e.actions[0][0] as usize);
+                Ok(())
+            });
+            (seen, result)
+        };
+        // Groups finish in any order; episodes come out 0, 1, 2, 3.
+        let groups = vec![
+            vec![(2, vectors(2)), (3, vectors(3))],
+            vec![(1, vectors(1))],
+            vec![(0, vectors(0))],
+        ];
+        let (seen, result) = run(groups);
+        assert_eq!(seen, [0, 1, 2, 3]);
+        assert!(result.is_ok());
+        // The first error in position order ends it, whenever it arrived.
+        let failed = Err(DataError::invalid(Location::at("x"), "a table", "none"));
+        let groups = vec![
+            vec![(3, vectors(3))],
+            vec![(2, failed)],
+            vec![(0, vectors(0)), (1, vectors(1))],
+        ];
+        let (seen, result) = run(groups);
+        assert_eq!(seen, [0, 1]);
+        assert!(result.is_err());
+    }
+
+    #[test]
     fn denormalisations_invert_the_normalisations() {
         let rows: Columns = (0..=100)
             .map(|i| [0.01 * f64::from(i), -3.0 + f64::from(i % 7)])
