@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::episode::Episode;
 use crate::error::{DataError, Location, Result};
 use crate::image_io::frames_rgb;
-use crate::preprocess::resize_with_pad;
+use crate::preprocess::resize_with_pad_into;
 use crate::sample::{Sample, SampleConfig};
 use crate::seed::{GOLDEN_GAMMA, SplitMix64};
 use crate::source::SampleSource;
@@ -183,7 +183,7 @@ pub fn load_window(
         let decoded = frames_rgb(&view.frames, &at.clone().field(view.name.clone()), frames)?;
         for (f, img) in decoded.iter().enumerate() {
             let o = (f * loader.views + v) * per_image;
-            images[o..o + per_image].copy_from_slice(&resize_with_pad(img, loader.image_size));
+            resize_with_pad_into(img, loader.image_size, &mut images[o..o + per_image]);
         }
     }
     Ok((images, view_mask))
