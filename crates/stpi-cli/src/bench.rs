@@ -2,7 +2,8 @@
 //! units both we and PyTorch (`scripts/bench_reference.py`) measure, so that the two can be
 //! compared as a ratio on the same machine in the same run; and the latency of one re-plan of the
 //! rolling-horizon scheme (plan, greedy captions, T Euler steps), the figure that decides a
-//! robot's control rate.
+//! robot's control rate; and the samples per second of the data loader, which LeRobot's
+//! (`scripts/bench_loader_lerobot.py`) is compared with.
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -11,6 +12,10 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use serde::Serialize;
+use stpi_data::DataError;
+use stpi_data::config::DataFile;
+use stpi_data::loader::{Cursor, Loader, LoaderConfig};
+use stpi_data::sample::SampleConfig;
 use stpi_losses::LossWeights;
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
@@ -673,4 +678,93 @@ fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
     v[rank - 1]
+}
+
+/// The flags of `stpi-bench loader`: the sample shape and loader settings that override a data
+/// config's, and how many batches to time.
+#[derive(Clone, Debug, Serialize, clap::Args)]
+pub struct LoaderCase {
+    /// W: frames per sample window.
+    #[arg(long, default_value_t = 4)]
+    pub window: usize,
+    /// V: camera views per frame.
+    #[arg(long, default_value_t = 2)]
+    pub views: usize,
+    #[arg(long, default_value_t = 224)]
+    pub image_size: u32,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Worker threads building batches.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    /// Batches built ahead (default: twice the workers, so none waits for the consumer).
+    #[arg(long)]
+    pub prefetch: Option<usize>,
+    /// Untimed batches first (opening files, filling the episode cache).
+    #[arg(long, default_value_t = 4)]
+    pub warmup: usize,
+    /// Timed batches.
+    #[arg(long, default_value_t = 40)]
+    pub batches: usize,
+}
+
+/// Samples per second of the full loader on a data config's sources.
+#[derive(Debug, Serialize)]
+pub struct LoaderTiming {
+    /// Samples in the mixture's epoch.
+    pub dataset_samples: usize,
+    pub samples: usize,
+    pub seconds: f64,
+    pub samples_per_s: f64,
+    /// Milliseconds of worker time per sample (`workers / samples_per_s`).
+    pub worker_ms_per_sample: f64,
+    pub peak_rss_mb: Option<f64>,
+    /// The machine's 1-minute load average when the timing ended, to label a loaded run.
+    pub loadavg_1m: Option<f64>,
+}
+
+/// The loader's throughput as training sees it: [`Loader`] batches in order, each sample's
+/// targets, every view of its W window frames decoded and preprocessed to `image_size`, the
+/// consumer taking batches as fast as the workers build them. The data config's `[data]`
+/// settings and `[model]` shape are overridden by `case`.
+pub fn loader_throughput(file: &DataFile, case: &LoaderCase) -> Result<LoaderTiming, DataError> {
+    let sample_config = SampleConfig {
+        window: case.window,
+        ..file.sample_config()
+    };
+    let config = LoaderConfig {
+        batch_size: case.batch,
+        workers: case.workers,
+        prefetch: case.prefetch.unwrap_or(2 * case.workers),
+        views: case.views,
+        image_size: case.image_size,
+        ..file.loader_config()
+    };
+    let mixture = file.data.open_sources()?;
+    let dataset_samples = mixture.epoch_len();
+    let mut loader = Loader::start(mixture, sample_config, config, Cursor::default())?;
+    for _ in 0..case.warmup {
+        loader.next_batch()?;
+    }
+    let start = Instant::now();
+    let mut samples = 0;
+    for _ in 0..case.batches {
+        samples += loader.next_batch()?.samples.len();
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let samples_per_s = samples as f64 / seconds;
+    Ok(LoaderTiming {
+        dataset_samples,
+        samples,
+        seconds,
+        samples_per_s,
+        worker_ms_per_sample: 1e3 * case.workers as f64 / samples_per_s,
+        peak_rss_mb: peak_rss_mb(),
+        loadavg_1m: loadavg_1m(),
+    })
+}
+
+fn loadavg_1m() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/loadavg").ok()?;
+    text.split_whitespace().next()?.parse().ok()
 }

@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
 use stpi_cli::bench::{
-    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, mid_size, serve_latency,
-    step_preset, training_step,
+    GemmaCase, LoaderCase, gemma_forward_backward, infer_latency, loader_throughput, matmul_gflops,
+    mid_size, serve_latency, step_preset, training_step,
 };
 use stpi_cli::device::DeviceChoice;
+use stpi_data::config::DataFile;
 use stpi_kernels::on_compute_pool;
 use stpi_model::groups::ALL_GROUPS;
 use stpi_model::recompute::Checkpointing;
@@ -40,6 +41,11 @@ use stpi_train::trained::Trained;
 ///
 ///   stpi-bench serve --checkpoint runs/smoke/stage3 --iters 20
 ///   stpi-bench serve --checkpoint runs/smoke/stage3 --preset mid --iters 5
+///
+/// Samples per second of the data loader (decode both views of W frames, window, preprocess,
+/// batch) on a data config's sources; `scripts/bench_compare.sh loader` runs LeRobot's beside it:
+///
+///   stpi-bench loader --data /work/bench/lerobot_bench/stpi.toml --workers 2
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
@@ -132,6 +138,14 @@ enum Command {
         #[arg(long, default_value_t = 20)]
         iters: usize,
     },
+    /// Samples per second of the data loader on a data config's sources.
+    Loader {
+        /// A data or training config (`[model]` and `[data]`); its sources are loaded.
+        #[arg(long, value_name = "CONFIG")]
+        data: PathBuf,
+        #[command(flatten)]
+        case: LoaderCase,
+    },
 }
 
 fn main() {
@@ -158,6 +172,10 @@ fn main() {
     {
         let measured = bench_serve(checkpoint, preset, (*steps, *warmup, *iters), &device);
         return report(measured, &cli.device);
+    }
+    // The loader's workers are its own threads, not the compute pool's.
+    if let Command::Loader { data, case } = &cli.command {
+        return report(bench_loader(data, case), &cli.device);
     }
     on_compute_pool(move || run(cli, device));
 }
@@ -202,7 +220,9 @@ fn run(cli: Cli, device: Device) {
             (warmup, iters),
             &device,
         ),
-        Command::Serve { .. } => unreachable!("run off the compute pool by main"),
+        Command::Serve { .. } | Command::Loader { .. } => {
+            unreachable!("run off the compute pool by main")
+        }
     };
     report(measured, &cli.device);
 }
@@ -377,6 +397,22 @@ fn bench_serve(
         "checkpoint": checkpoint.display().to_string(),
         "sampler_steps": steps,
         "shape": shape,
+        "timing": timing,
+    }))
+}
+
+fn bench_loader(data: &Path, case: &LoaderCase) -> Result<serde_json::Value, Refusal> {
+    if case.batches == 0 || case.batch == 0 || case.workers == 0 || case.window == 0 {
+        return Err(usage(
+            "--batches, --batch, --workers and --window must be at least 1",
+        ));
+    }
+    let bad_input = |message: String| Refusal { message, status: 1 };
+    let file = DataFile::load(data).map_err(|e| bad_input(e.to_string()))?;
+    let timing = loader_throughput(&file, case).map_err(|e| bad_input(e.to_string()))?;
+    Ok(serde_json::json!({
+        "data": data.display().to_string(),
+        "case": case,
         "timing": timing,
     }))
 }
