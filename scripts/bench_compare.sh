@@ -5,10 +5,13 @@
 #
 #   scripts/bench_compare.sh [--threads N] [stpi-bench gemma flags ...]
 #   scripts/bench_compare.sh step [--threads N] --preset mid --batch 2 [--warmup N --iters N]
+#   scripts/bench_compare.sh loader [--threads N] [--workers "1 2"]   (bench_loader_compare.sh)
 #   PYTHON=/path/to/venv/bin/python scripts/bench_compare.sh --width 512 --depth 4 --heads 8 \
 #       --kv-heads 1 --head-dim 64 --mlp 2048 --seq 256 --batch 2
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# The loader against LeRobot's has its own script, which builds nothing.
+if [ "${1:-}" = loader ]; then shift; exec scripts/bench_loader_compare.sh "$@"; fi
 PYTHON=${PYTHON:-/work/venvs/parity/bin/python}
 threads=$(nproc)
 mode=gemma
