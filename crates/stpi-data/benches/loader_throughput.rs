@@ -1,18 +1,27 @@
 //! Samples per second of the full loader — decode, window, preprocess, batch — on the fixture
-//! datasets at W = 4, V = 2, 224², plus a single-thread breakdown of where the time goes.
-//! Run: `cargo bench -p stpi-data` (release profile; the dev profile decodes AV1 far slower).
+//! datasets (or the data config given) at W = 4, V = 2, 224², plus a single-thread breakdown of
+//! where the time goes, over at most 200 samples per source in an order that hops episodes.
+//! Run: `cargo bench -p stpi-data [-- CONFIG]` (release profile; the dev profile decodes AV1 far
+//! slower), e.g. `-- /work/bench/lerobot_bench/stpi.toml` (scripts/data/make_lerobot_bench.py).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use stpi_data::config::DataFile;
-use stpi_data::image_io::frames_rgb;
+use stpi_data::image_io::{RgbImage, frames_rgb};
 use stpi_data::loader::{Cursor, Loader, LoaderConfig};
 use stpi_data::preprocess::resize_with_pad;
 use stpi_data::{DataError, Location};
 
 fn main() -> Result<(), DataError> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets/fixtures.toml");
+    // `cargo bench` passes `--bench`; the first other argument is the config.
+    let path = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with("--"))
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../datasets/fixtures.toml")
+        });
     let file = DataFile::load(&path)?;
     let mut sample_config = file.sample_config();
     sample_config.window = 4;
@@ -29,11 +38,13 @@ fn main() -> Result<(), DataError> {
     let mixture = file.data.open_sources()?;
     let (mut targets, mut decode, mut resize, mut n) = (0.0, 0.0, 0.0, 0usize);
     for (source, _) in &mixture.sources {
-        for i in 0..source.len() {
+        // Hops across episodes as a shuffled order does (a prime stride over the samples).
+        let n_here = source.len().min(200);
+        for i in (0..n_here).map(|k| k * 104_729 % source.len()) {
             let t0 = Instant::now();
             let (sample, episode) = source.sample(i, &sample_config)?;
             let t1 = Instant::now();
-            let mut images = Vec::new();
+            let mut images: Vec<RgbImage> = Vec::new();
             for view in episode.views.iter().take(loader_config.views) {
                 let at = Location::at(&episode.source);
                 images.extend(frames_rgb(&view.frames, &at, &sample.window_frames)?);

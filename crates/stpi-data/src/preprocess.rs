@@ -25,10 +25,12 @@ pub fn resize_with_pad_into(img: &RgbImage, size: u32, out: &mut [f32]) {
     if w == s && h == s {
         // What the resample gives at scale 1, bit for bit (every tap lands on a pixel centre
         // with weight 0), without the taps: LeRobot datasets are often stored at 224².
-        for (c, plane) in out.chunks_exact_mut(s * s).enumerate() {
-            for (dst, px) in plane.iter_mut().zip(img.data[c..].iter().step_by(3)) {
-                *dst = f32::from(*px) / 255.0;
-            }
+        let (r, gb) = out.split_at_mut(s * s);
+        let (g, b) = gb.split_at_mut(s * s);
+        for (i, px) in img.data.chunks_exact(3).enumerate() {
+            r[i] = f32::from(px[0]) / 255.0;
+            g[i] = f32::from(px[1]) / 255.0;
+            b[i] = f32::from(px[2]) / 255.0;
         }
         return;
     }
@@ -158,7 +160,9 @@ mod tests {
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
         let data = (0..width * height * 3)
             .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 (state >> 56) as u8
             })
             .collect();
