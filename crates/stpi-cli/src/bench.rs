@@ -578,6 +578,44 @@ mod tests {
         // The parts are consecutive spans inside the step: together at most all of it.
         assert!(parts.iter().sum::<f64>() <= t.step_ms_median, "{t:?}");
     }
+
+    #[test]
+    fn a_timed_loader_run_counts_the_batches_it_timed() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/fixtures.toml");
+        let file = DataFile::load(&path).unwrap();
+        let case = LoaderCase {
+            window: 4,
+            views: 2,
+            image_size: 32,
+            batch: 2,
+            workers: 1,
+            prefetch: None,
+            warmup: 1,
+            batches: 3,
+        };
+        let t = loader_throughput(&file, &case).unwrap();
+        assert_eq!(t.samples, 6, "{t:?}");
+        assert_eq!(
+            t.dataset_samples,
+            file.data.open_sources().unwrap().epoch_len()
+        );
+        assert!(
+            t.samples_per_s > 0.0 && t.samples_per_s.is_finite(),
+            "{t:?}"
+        );
+        let expected = 1e3 / t.samples_per_s;
+        assert!(
+            (t.worker_ms_per_sample - expected).abs() < 1e-9 * expected,
+            "{t:?}"
+        );
+        let empty = LoaderCase {
+            batch: 10_000,
+            ..case
+        };
+        let e = loader_throughput(&file, &empty).unwrap_err().to_string();
+        assert!(e.contains("batch_size"), "{e}");
+    }
 }
 
 /// Round trips through `stpi-serve`'s server against the same plan called in process.
