@@ -16,7 +16,7 @@ PYTHON=${PYTHON:-/work/venvs/lerobot/bin/python}
 BENCH=${STPI_BENCH:-${CARGO_TARGET_DIR:-target}/release/stpi-bench}
 threads=$(nproc)
 workers="1 2"
-batches=40
+batches=20
 root=/work/bench/lerobot_bench
 while [ $# -gt 0 ]; do
   case "$1" in
