@@ -4,7 +4,7 @@ use std::path::Path;
 
 use crate::episode::FrameSource;
 use crate::error::{DataError, Location, Result, read_file};
-use crate::video::{Gray16Image, VideoFile};
+use crate::video::{Av1Options, Decoders, Gray16Image};
 
 /// 8-bit RGB, row-major, `data.len() == width * height * 3`.
 #[derive(Debug, Clone, PartialEq)]
@@ -134,6 +134,22 @@ pub fn decode_gray16(at: &Location, bytes: &[u8]) -> Result<Gray16Image> {
 /// Decodes frames `indices` of a view, in the order asked. Video frames are decoded in one
 /// pass over the file, which is why this takes all of a sample's frames at once.
 pub fn frames_rgb(source: &FrameSource, at: &Location, indices: &[usize]) -> Result<Vec<RgbImage>> {
+    frames_rgb_from(
+        source,
+        at,
+        indices,
+        &mut Decoders::new(Av1Options::default()),
+    )
+}
+
+/// [`frames_rgb`], with video files decoded through `decoders`, which stay open for the next
+/// call (the same frames, with less work when the next window follows this one).
+pub fn frames_rgb_from(
+    source: &FrameSource,
+    at: &Location,
+    indices: &[usize],
+    decoders: &mut Decoders,
+) -> Result<Vec<RgbImage>> {
     let missing = |i: usize| {
         DataError::invalid(
             at.clone().frame(i),
@@ -163,7 +179,7 @@ pub fn frames_rgb(source: &FrameSource, at: &Location, indices: &[usize]) -> Res
                 .iter()
                 .map(|&i| times.get(i).copied().ok_or_else(|| missing(i)))
                 .collect::<Result<Vec<f64>>>()?;
-            VideoFile::open(path)?.decode_at(&wanted)
+            decoders.decode_at(path, &wanted)
         }
     }
 }

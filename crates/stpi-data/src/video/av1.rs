@@ -17,7 +17,7 @@ use rav1d::include::dav1d::picture::Dav1dPicture;
 use rav1d::src::lib as dav1d;
 use rav1d::src::send_sync_non_null::SendSyncNonNull;
 
-use super::VideoFile;
+use super::{Av1Options, VideoFile};
 use crate::error::{DataError, Location, Result};
 use crate::image_io::RgbImage;
 
@@ -25,56 +25,128 @@ const EAGAIN: i32 = -11;
 
 /// Decodes the frames at presentation positions `shown`, in the order asked.
 pub(super) fn decode(video: &VideoFile, shown: &[usize]) -> Result<Vec<RgbImage>> {
-    let at = video.at();
-    // One sample, one shown frame, in presentation order: what SVT-AV1 writes into MP4. A
-    // stream that reorders would need the decoder's frame delay, which is off.
-    if video.samples.windows(2).any(|w| w[1].time < w[0].time) {
-        return Err(DataError::Unsupported {
-            at: Box::new(at.field("codec")),
-            what: "an AV1 track whose samples are not in presentation order".into(),
-            hint: String::new(),
-        });
-    }
-    let mut order: Vec<usize> = shown.to_vec();
-    order.sort_unstable();
-    order.dedup();
-    let decoded = decode_samples(video, &order)?;
-    Ok(shown
-        .iter()
-        .map(|s| decoded[order.partition_point(|o| o < s)].clone())
-        .collect())
+    Stream::new(video, Av1Options::default())?.decode(video, shown)
 }
 
-/// Decodes the sorted, distinct sample indices `order`.
-fn decode_samples(video: &VideoFile, order: &[usize]) -> Result<Vec<RgbImage>> {
-    let at = video.at();
-    let mut decoder = Decoder::new(&at)?;
-    let mut out = Vec::with_capacity(order.len());
-    // `next`: the sample the decoder would take next, if it is mid-stream.
-    let mut next: Option<usize> = None;
-    for &target in order {
-        let sync = (0..=target)
-            .rev()
-            .find(|&i| video.samples[i].sync)
-            .unwrap_or(0);
-        let start = match next {
-            Some(n) if n <= target && sync <= n => n,
-            _ => {
-                decoder.flush();
-                sync
-            }
-        };
-        let mut picture = None;
-        for i in start..=target {
-            let frame_at = at.clone().frame(i);
-            picture = decoder.decode(&frame_at, &video.sample_bytes(i)?)?;
+/// A decoder kept positioned in one file's stream, so that a later request for a frame after
+/// the one it stopped at continues from there instead of seeking back to a sync sample.
+pub(super) struct Stream {
+    decoder: Decoder,
+    /// The sample the decoder would take next, if it is mid-stream.
+    next: Option<usize>,
+    /// The sample whose picture the decoder gives out next: one sample, one shown frame.
+    shown: usize,
+    /// Samples sent to the decoder so far: the work that continuing saves shows here.
+    pub(super) sent: usize,
+}
+
+impl Stream {
+    pub(super) fn new(video: &VideoFile, options: Av1Options) -> Result<Self> {
+        let at = video.at();
+        // One sample, one shown frame, in presentation order: what SVT-AV1 writes into MP4.
+        // A stream that reorders would need its pictures matched to samples by timestamp.
+        if video.samples.windows(2).any(|w| w[1].time < w[0].time) {
+            return Err(DataError::Unsupported {
+                at: Box::new(at.field("codec")),
+                what: "an AV1 track whose samples are not in presentation order".into(),
+                hint: String::new(),
+            });
         }
-        next = Some(target + 1);
-        out.push(picture.ok_or_else(|| {
-            DataError::malformed(at.clone().frame(target), "AV1 stream", "no picture decoded")
-        })?);
+        Ok(Stream {
+            decoder: Decoder::new(&at, options)?,
+            next: None,
+            shown: 0,
+            sent: 0,
+        })
     }
-    Ok(out)
+
+    /// Decodes the frames at presentation positions `shown` of `video` (the file this stream
+    /// was made for), in the order asked.
+    pub(super) fn decode(&mut self, video: &VideoFile, shown: &[usize]) -> Result<Vec<RgbImage>> {
+        let mut order: Vec<usize> = shown.to_vec();
+        order.sort_unstable();
+        order.dedup();
+        let decoded = self.decode_samples(video, &order)?;
+        Ok(shown
+            .iter()
+            .map(|s| decoded[order.partition_point(|o| o < s)].clone())
+            .collect())
+    }
+
+    /// Decodes the sorted, distinct sample indices `order`. A target is reached from the
+    /// decoder's position when that is no further back than the target's sync sample, else
+    /// from the sync sample: never more samples than a fresh decoder would take.
+    fn decode_samples(&mut self, video: &VideoFile, order: &[usize]) -> Result<Vec<RgbImage>> {
+        let at = video.at();
+        let mut out: Vec<Option<RgbImage>> = vec![None; order.len()];
+        for &target in order {
+            let sync = (0..=target)
+                .rev()
+                .find(|&i| video.samples[i].sync)
+                .unwrap_or(0);
+            let start = match self.next {
+                Some(n) if sync <= n && n <= target => n,
+                _ => {
+                    // Pictures still in flight may be earlier targets.
+                    self.drain(&at, order, &mut out)?;
+                    self.decoder.flush();
+                    self.shown = sync;
+                    sync
+                }
+            };
+            // A failure leaves the decoder mid-way: the next request starts afresh.
+            self.next = None;
+            for i in start..=target {
+                let bytes = video.sample_bytes(i)?;
+                let frame_at = at.clone().frame(i);
+                let shown = &mut self.shown;
+                self.decoder.send(&frame_at, &bytes, &mut |pic| {
+                    keep(&at, order, &mut out, shown, pic)
+                })?;
+                self.sent += 1;
+            }
+            self.next = Some(target + 1);
+        }
+        self.drain(&at, order, &mut out)?;
+        out.into_iter()
+            .zip(order)
+            .map(|(picture, &i)| {
+                picture.ok_or_else(|| {
+                    DataError::malformed(at.clone().frame(i), "AV1 stream", "no picture decoded")
+                })
+            })
+            .collect()
+    }
+
+    /// Takes out every picture still in flight (frame threading holds some back).
+    fn drain(
+        &mut self,
+        at: &Location,
+        order: &[usize],
+        out: &mut [Option<RgbImage>],
+    ) -> Result<()> {
+        let shown = &mut self.shown;
+        while self
+            .decoder
+            .receive(at, true, &mut |pic| keep(at, order, out, shown, pic))?
+        {}
+        Ok(())
+    }
+}
+
+/// Picture `shown` has come out: converted if it is one of `order`, else only counted.
+fn keep(
+    at: &Location,
+    order: &[usize],
+    out: &mut [Option<RgbImage>],
+    shown: &mut usize,
+    pic: &Dav1dPicture,
+) -> Result<()> {
+    if let Ok(k) = order.binary_search(shown) {
+        out[k] = Some(picture_to_rgb(&at.clone().frame(*shown), pic)?);
+    }
+    *shown += 1;
+    Ok(())
 }
 
 /// The bytes a decoder has logged since it last took a sample.
@@ -128,7 +200,10 @@ fn logger(log: &Log) -> Dav1dLogger {
     }
 }
 
-/// A rav1d context configured for one frame in, one frame out.
+/// What is done with each picture the decoder gives out, in presentation order.
+type Take<'a> = dyn FnMut(&Dav1dPicture) -> Result<()> + 'a;
+
+/// A rav1d context.
 struct Decoder {
     ctx: Option<Dav1dContext>,
     /// Declared after `ctx`, and boxed so that its address, the logger's cookie, stays put.
@@ -136,7 +211,7 @@ struct Decoder {
 }
 
 impl Decoder {
-    fn new(at: &Location) -> Result<Self> {
+    fn new(at: &Location, options: Av1Options) -> Result<Self> {
         let log = Box::new(Log::default());
         let mut settings = std::mem::MaybeUninit::<Dav1dSettings>::uninit();
         // SAFETY: dav1d_default_settings fully initialises the settings it is given.
@@ -144,10 +219,9 @@ impl Decoder {
             dav1d::dav1d_default_settings(NonNull::new_unchecked(settings.as_mut_ptr()));
             settings.assume_init()
         };
-        // Single-threaded without frame delay: each sample yields its picture at once, and the
-        // loader's own threads give the parallelism.
-        settings.n_threads = 1;
-        settings.max_frame_delay = 1;
+        // rav1d reads 0 threads as one per core: the caller always decides here.
+        settings.n_threads = options.threads.clamp(1, 256) as _;
+        settings.max_frame_delay = options.frame_delay.min(256) as _;
         settings.logger = logger(&log);
         let mut ctx: Option<Dav1dContext> = None;
         // SAFETY: both pointers come from live locals.
@@ -183,6 +257,7 @@ impl Decoder {
         }
     }
 
+    /// Forgets the stream: in-flight pictures are dropped, the next sample must be a sync one.
     fn flush(&mut self) {
         if let Some(ctx) = self.ctx {
             // SAFETY: `ctx` came from dav1d_open and is closed only in Drop.
@@ -190,8 +265,8 @@ impl Decoder {
         }
     }
 
-    /// Feeds one sample and returns the picture it completes, if any.
-    fn decode(&mut self, at: &Location, sample: &[u8]) -> Result<Option<RgbImage>> {
+    /// Feeds one sample; each picture that comes out meanwhile goes to `take`.
+    fn send(&mut self, at: &Location, sample: &[u8], take: &mut Take<'_>) -> Result<()> {
         // Lines logged for earlier samples that decoded belong to none of this one's errors.
         self.take_log();
         let bad = |what: String| DataError::malformed(at.clone(), "AV1 stream", what);
@@ -205,58 +280,64 @@ impl Decoder {
             }
             std::ptr::copy_nonoverlapping(sample.as_ptr(), buf, sample.len());
         }
-        let mut picture = None;
+        let release = |data: &mut Dav1dData| {
+            // SAFETY: `data` is ours to release; unref of an emptied `data` does nothing.
+            unsafe { dav1d::dav1d_data_unref(Some(NonNull::from(data))) };
+        };
         loop {
             // SAFETY: ctx is open; `data` is a valid Dav1dData.
             let r = unsafe { dav1d::dav1d_send_data(self.ctx, Some(NonNull::from(&mut data))) };
             match r.0 {
                 // Success consumes the whole sample.
                 0 => break,
-                EAGAIN => {
-                    // The decoder is full: take a picture out, then send the rest. No picture
-                    // either would loop forever.
-                    match self.picture(at)? {
-                        Some(p) => picture = Some(p),
-                        None => {
-                            // SAFETY: `data` is ours to release.
-                            unsafe { dav1d::dav1d_data_unref(Some(NonNull::from(&mut data))) };
-                            return Err(
-                                bad("decoder neither takes data nor gives pictures".into()),
-                            );
-                        }
+                // The decoder is full: take a picture out, then send the rest. No picture
+                // either would loop forever.
+                EAGAIN => match self.receive(at, true, take) {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        release(&mut data);
+                        return Err(bad("decoder neither takes data nor gives pictures".into()));
                     }
-                }
+                    Err(e) => {
+                        release(&mut data);
+                        return Err(e);
+                    }
+                },
                 code => {
-                    // SAFETY: `data` is ours to release.
-                    unsafe { dav1d::dav1d_data_unref(Some(NonNull::from(&mut data))) };
+                    release(&mut data);
                     return Err(bad(format!("decoder error {code}{}", self.take_log())));
                 }
             }
         }
-        while let Some(p) = self.picture(at)? {
-            picture = Some(p);
-        }
-        Ok(picture)
+        // Without frame threading the picture is ready now; with it, this does not wait.
+        self.receive(at, false, take).map(|_| ())
     }
 
-    fn picture(&mut self, at: &Location) -> Result<Option<RgbImage>> {
-        let mut pic = Dav1dPicture::default();
-        // SAFETY: ctx is open; `pic` is a valid out-parameter.
-        let r = unsafe { dav1d::dav1d_get_picture(self.ctx, Some(NonNull::from(&mut pic))) };
-        match r.0 {
-            0 => {
-                let image = picture_to_rgb(at, &pic);
-                // SAFETY: `pic` holds a reference from get_picture that we release once.
-                unsafe { dav1d::dav1d_picture_unref(Some(NonNull::from(&mut pic))) };
-                image.map(Some)
+    /// Takes out one picture if one is ready, or with `wait` the oldest one in flight (rav1d
+    /// drains on a second call with no data sent in between). False when none came.
+    fn receive(&mut self, at: &Location, wait: bool, take: &mut Take<'_>) -> Result<bool> {
+        for _ in 0..=usize::from(wait) {
+            let mut pic = Dav1dPicture::default();
+            // SAFETY: ctx is open; `pic` is a valid out-parameter.
+            let r = unsafe { dav1d::dav1d_get_picture(self.ctx, Some(NonNull::from(&mut pic))) };
+            match r.0 {
+                0 => {
+                    let taken = take(&pic);
+                    // SAFETY: `pic` holds a reference from get_picture that we release once.
+                    unsafe { dav1d::dav1d_picture_unref(Some(NonNull::from(&mut pic))) };
+                    return taken.map(|()| true);
+                }
+                EAGAIN => {}
+                code => {
+                    return Err(DataError::malformed(
+                        at.clone(),
+                        "AV1 stream",
+                        format!("decoder error {code}{}", self.take_log()),
+                    ));
+                }
             }
-            EAGAIN => Ok(None),
-            code => Err(DataError::malformed(
-                at.clone(),
-                "AV1 stream",
-                format!("decoder error {code}{}", self.take_log()),
-            )),
         }
+        Ok(false)
     }
 }
 
@@ -302,23 +383,41 @@ fn picture_to_rgb(at: &Location, pic: &Dav1dPicture) -> Result<RgbImage> {
             std::slice::from_raw_parts(v.as_ptr() as *const u8, cs * ch),
         )
     };
-    let mut data = Vec::with_capacity(w * h * 3);
-    for row in 0..h {
-        for col in 0..w {
-            let yv = (i32::from(y[row * ys + col]) - 16) * 298;
-            let c = (row / 2) * cs + col / 2;
-            let (ud, vd) = (i32::from(u[c]) - 128, i32::from(v[c]) - 128);
-            let px = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
-            data.push(px(yv + 409 * vd));
-            data.push(px(yv - 100 * ud - 208 * vd));
-            data.push(px(yv + 516 * ud));
-        }
-    }
     Ok(RgbImage {
         width: w as u32,
         height: h as u32,
-        data,
+        data: yuv420_to_rgb([y, u, v], (ys, cs), w, h),
     })
+}
+
+/// The conversion of [`picture_to_rgb`], on planes of `strides` (luma, chroma) bytes a row.
+fn yuv420_to_rgb([y, u, v]: [&[u8]; 3], (ys, cs): (usize, usize), w: usize, h: usize) -> Vec<u8> {
+    let mut data = vec![0u8; w * h * 3];
+    let cw = w.div_ceil(2);
+    // Row by row and two pixels per chroma sample, without indexing: the dev profile builds
+    // this crate at opt-level 1, where bounds checks per pixel cost more than the decoding.
+    for (row, out) in data.chunks_exact_mut((w * 3).max(1)).enumerate() {
+        let luma = &y[row * ys..][..w];
+        let c = (row / 2) * cs;
+        let chroma = u[c..c + cw].iter().zip(&v[c..c + cw]);
+        for ((px, luma), (&u, &v)) in out.chunks_mut(6).zip(luma.chunks(2)).zip(chroma) {
+            let (ud, vd) = (i32::from(u) - 128, i32::from(v) - 128);
+            let (r, g, b) = (409 * vd, -100 * ud - 208 * vd, 516 * ud);
+            for (px, &l) in px.chunks_exact_mut(3).zip(luma) {
+                let yv = (i32::from(l) - 16) * 298;
+                px[0] = clip(yv + r);
+                px[1] = clip(yv + g);
+                px[2] = clip(yv + b);
+            }
+        }
+    }
+    data
+}
+
+/// A fixed-point (8 fractional bits) colour value, rounded and clipped to a byte.
+#[inline(always)]
+fn clip(x: i32) -> u8 {
+    ((x + 128) >> 8).clamp(0, 255) as u8
 }
 
 #[cfg(test)]
@@ -326,13 +425,44 @@ mod tests {
     use super::*;
 
     #[test]
+    fn rgb_is_bt601_limited_range_per_pixel() {
+        // Odd sizes (a last column and row with chroma of their own) and strides past the width.
+        let (w, h, ys, cs) = (7, 5, 9, 6);
+        let mut seed = 7u32;
+        let mut plane = |len: usize| -> Vec<u8> {
+            (0..len)
+                .map(|_| {
+                    seed = seed.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+                    (seed >> 16) as u8
+                })
+                .collect()
+        };
+        let (y, u, v) = (plane(ys * h), plane(cs * 3), plane(cs * 3));
+        let px = |x: i32| ((x + 128) >> 8).clamp(0, 255) as u8;
+        let mut expected = Vec::new();
+        for row in 0..h {
+            for col in 0..w {
+                let yv = (i32::from(y[row * ys + col]) - 16) * 298;
+                let c = (row / 2) * cs + col / 2;
+                let (ud, vd) = (i32::from(u[c]) - 128, i32::from(v[c]) - 128);
+                expected.extend([
+                    px(yv + 409 * vd),
+                    px(yv - 100 * ud - 208 * vd),
+                    px(yv + 516 * ud),
+                ]);
+            }
+        }
+        assert_eq!(yuv420_to_rgb([&y, &u, &v], (ys, cs), w, h), expected);
+    }
+
+    #[test]
     fn the_decoders_own_diagnostics_are_part_of_the_error() {
         let at = Location::at("v.mp4").frame(3);
-        let mut decoder = Decoder::new(&at).unwrap();
+        let mut decoder = Decoder::new(&at, Av1Options::default()).unwrap();
         // A sequence-header OBU (type 1, with a size field) of 2 bytes whose profile reads 7;
         // AV1 has profiles 0–2.
         let e = decoder
-            .decode(&at, &[0b0000_1010, 2, 0xff, 0xff])
+            .send(&at, &[0b0000_1010, 2, 0xff, 0xff], &mut |_| Ok(()))
             .unwrap_err()
             .to_string();
         let expected = match LOG_READABLE {

@@ -7,6 +7,10 @@
 //! one is installed; without it they are an error that says how to get one or how to re-encode.
 //!
 //! To get the frame at time t, the nearest sample must lie within LeRobot's tolerance of t.
+//!
+//! [`Decoders`] keeps demuxed files and their AV1 decoders open across requests, so that a
+//! loader worker neither re-reads a file's `moov` for every window nor seeks back to a sync
+//! sample when its next window starts at or just after where the last one ended.
 
 mod av1;
 mod ffmpeg;
@@ -21,8 +25,31 @@ use crate::image_io::RgbImage;
 
 pub use ffmpeg::ffmpeg_program;
 
+/// Whether rav1d was built with its assembly (the `av1-asm` feature, which needs nasm).
+pub const AV1_ASM: bool = cfg!(feature = "av1-asm");
+
 /// LeRobot's `tolerance_s`: how far a frame's presentation time may be from the query.
 pub const TOLERANCE_S: f64 = 1e-4;
+
+/// How the in-process AV1 decoder uses threads: rav1d's `n_threads` (tile and post-filter
+/// work inside a frame, and the frames in flight) and `max_frame_delay` (frames decoded in
+/// parallel; 1 gives each sample's picture before the next is sent, 0 lets rav1d choose from
+/// the threads, as ffmpeg's libdav1d wrapper does). Threading never changes the pictures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Av1Options {
+    pub threads: usize,
+    pub frame_delay: usize,
+}
+
+impl Default for Av1Options {
+    /// One thread: a loader's workers are the parallelism (docs/performance.md, "AV1 decoding").
+    fn default() -> Self {
+        Av1Options {
+            threads: 1,
+            frame_delay: 1,
+        }
+    }
+}
 
 /// One single-channel frame of 16-bit samples, row-major (12-bit depth codes for LeRobot's
 /// `gray12le` depth video).
@@ -210,13 +237,30 @@ impl VideoFile {
         Ok(buf)
     }
 
+    /// The presentation times of the track's frames, in seconds, sorted.
+    pub fn frame_times(&self) -> &[f64] {
+        &self.shown
+    }
+
     /// Decodes the colour frames shown at `times` (seconds in this file), in the order asked.
     pub fn decode_at(&self, times: &[f64]) -> Result<Vec<RgbImage>> {
+        self.decode_with(None, times)
+    }
+
+    /// [`VideoFile::decode_at`], through `stream` for AV1 when given one made for this file.
+    fn decode_with(
+        &self,
+        stream: Option<&mut av1::Stream>,
+        times: &[f64],
+    ) -> Result<Vec<RgbImage>> {
         let shown = self.shown_at(times)?;
         if self.is_av1() {
             // AV1 streams as LeRobot writes them have no reordering: decode order is
             // presentation order, which `av1` checks.
-            catch(&self.at(), "AV1 stream", || av1::decode(self, &shown))
+            catch(&self.at(), "AV1 stream", || match stream {
+                Some(stream) => stream.decode(self, &shown),
+                None => av1::decode(self, &shown),
+            })
         } else {
             let frames = ffmpeg::decode(self, &shown, ffmpeg::Output::Rgb24)?;
             Ok(frames
@@ -249,6 +293,44 @@ impl VideoFile {
     }
 }
 
+/// Open video files, the most recently used first, each with its AV1 decoder once one has run.
+pub struct Decoders {
+    options: Av1Options,
+    open: Vec<(VideoFile, Option<av1::Stream>)>,
+}
+
+/// Files kept open by [`Decoders`]: a sample's views, and a few episodes back.
+const KEEP_OPEN: usize = 8;
+
+impl Decoders {
+    pub fn new(options: Av1Options) -> Self {
+        Decoders {
+            options,
+            open: Vec::new(),
+        }
+    }
+
+    /// Decodes the colour frames of `path` shown at `times`, continuing from the file's
+    /// decoder where that is no more work than starting afresh. The frames are those
+    /// [`VideoFile::decode_at`] gives.
+    pub fn decode_at(&mut self, path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
+        let entry = match self.open.iter().position(|(v, _)| v.path == path) {
+            Some(i) => self.open.remove(i),
+            None => (VideoFile::open(path)?, None),
+        };
+        let (video, mut stream) = entry;
+        if video.is_av1() && stream.is_none() {
+            stream = Some(av1::Stream::new(&video, self.options)?);
+        }
+        let frames = video.decode_with(stream.as_mut(), times);
+        // A stream that failed, or panicked, mid-way is not trusted with the next request.
+        let stream = stream.filter(|_| frames.is_ok());
+        self.open.insert(0, (video, stream));
+        self.open.truncate(KEEP_OPEN);
+        frames
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -261,5 +343,95 @@ mod tests {
         assert_eq!(nearest(&times, 0.15), None);
         assert_eq!(nearest(&times, 0.3), None);
         assert_eq!(nearest(&[], 0.0), None);
+    }
+
+    /// The committed AV1 fixtures (SVT-AV1 through lerobot, a keyframe every 2 frames).
+    const AV1_FIXTURES: [&str; 4] = [
+        "lerobot_v30_star/videos/observation.images.exterior/chunk-000/file-000.mp4",
+        "lerobot_v30_generic/videos/observation.images.front/chunk-000/file-000.mp4",
+        "lerobot_v30_depth/videos/observation.images.front/chunk-000/file-000.mp4",
+        "lerobot_v21_droid/videos/chunk-000/observation.images.wrist_left/episode_000000.mp4",
+    ];
+
+    fn fixture(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../datasets")
+            .join(name)
+    }
+
+    /// Each frame alone, from a fresh file and decoder: the plain path.
+    fn one_by_one(path: &Path) -> Vec<RgbImage> {
+        let video = VideoFile::open(path).unwrap();
+        video
+            .frame_times()
+            .iter()
+            .map(|&t| video.decode_at(&[t]).unwrap().remove(0))
+            .collect()
+    }
+
+    #[test]
+    fn threaded_decoding_gives_the_plain_frames() {
+        for name in AV1_FIXTURES {
+            let path = fixture(name);
+            let plain = one_by_one(&path);
+            let times = VideoFile::open(&path).unwrap().frame_times().to_vec();
+            for (threads, frame_delay) in [(2, 0), (3, 3), (4, 1)] {
+                let options = Av1Options {
+                    threads,
+                    frame_delay,
+                };
+                let all = Decoders::new(options).decode_at(&path, &times).unwrap();
+                assert!(
+                    all == plain,
+                    "{name}: {threads} threads, delay {frame_delay}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn decoding_ahead_gives_the_plain_frames_and_saves_the_seek() {
+        for name in AV1_FIXTURES {
+            let path = fixture(name);
+            let plain = one_by_one(&path);
+            let n = plain.len();
+            // Forward by a frame, back, repeated, out of order within one request, the last.
+            let windows: [Vec<usize>; 6] = [
+                vec![0, 1, 2],
+                vec![3, 4],
+                vec![1, 2, 3, 4],
+                vec![4, 3, 5],
+                vec![n - 1],
+                vec![n - 2, 0],
+            ];
+            for options in [
+                Av1Options::default(),
+                Av1Options {
+                    threads: 2,
+                    frame_delay: 2,
+                },
+            ] {
+                let mut decoders = Decoders::new(options);
+                for w in &windows {
+                    let times: Vec<f64> = w.iter().map(|&i| plain_time(&path, i)).collect();
+                    let frames = decoders.decode_at(&path, &times).unwrap();
+                    let expected: Vec<&RgbImage> = w.iter().map(|&i| &plain[i]).collect();
+                    assert!(frames.iter().eq(expected), "{name}: window {w:?}");
+                }
+            }
+        }
+        // 0–2, then 3–4 from where it stopped (a fresh decoder would seek back to 2).
+        let path = fixture(AV1_FIXTURES[0]);
+        let mut decoders = Decoders::new(Av1Options::default());
+        for w in [[0, 1, 2].as_slice(), &[3, 4]] {
+            let times: Vec<f64> = w.iter().map(|&i| plain_time(&path, i)).collect();
+            decoders.decode_at(&path, &times).unwrap();
+        }
+        let sent = decoders.open[0].1.as_ref().map(|s| s.sent);
+        assert_eq!(sent, Some(5));
+    }
+
+    fn plain_time(path: &Path, i: usize) -> f64 {
+        VideoFile::open(path).unwrap().frame_times()[i]
     }
 }
