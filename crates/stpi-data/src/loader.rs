@@ -14,11 +14,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::Episode;
 use crate::error::{DataError, Location, Result};
-use crate::image_io::frames_rgb;
+use crate::image_io::frames_rgb_from;
 use crate::preprocess::resize_with_pad;
 use crate::sample::{Sample, SampleConfig};
 use crate::seed::{GOLDEN_GAMMA, SplitMix64};
 use crate::source::SampleSource;
+use crate::video::{Av1Options, Decoders};
 
 /// How batches are built: from a config's `[data]` and the model's shape
 /// ([`crate::config::DataConfig::loader_config`]).
@@ -159,8 +160,20 @@ pub fn load_sample(
     sample_config: &SampleConfig,
     loader: &LoaderConfig,
 ) -> Result<(Sample, Vec<f32>, Vec<bool>)> {
+    let mut decoders = Decoders::new(Av1Options::default());
+    load_sample_from(source, index, sample_config, loader, &mut decoders)
+}
+
+/// [`load_sample`] through a worker's open `decoders` (the same sample, often less decoding).
+fn load_sample_from(
+    source: &dyn SampleSource,
+    index: usize,
+    sample_config: &SampleConfig,
+    loader: &LoaderConfig,
+    decoders: &mut Decoders,
+) -> Result<(Sample, Vec<f32>, Vec<bool>)> {
     let (sample, episode) = source.sample(index, sample_config)?;
-    let (images, view_mask) = load_window(&episode, &sample.window_frames, loader)?;
+    let (images, view_mask) = window_from(&episode, &sample.window_frames, loader, decoders)?;
     Ok((sample, images, view_mask))
 }
 
@@ -172,6 +185,20 @@ pub fn load_window(
     frames: &[usize],
     loader: &LoaderConfig,
 ) -> Result<(Vec<f32>, Vec<bool>)> {
+    window_from(
+        episode,
+        frames,
+        loader,
+        &mut Decoders::new(Av1Options::default()),
+    )
+}
+
+fn window_from(
+    episode: &Episode,
+    frames: &[usize],
+    loader: &LoaderConfig,
+    decoders: &mut Decoders,
+) -> Result<(Vec<f32>, Vec<bool>)> {
     let s = loader.image_size as usize;
     let per_image = 3 * s * s;
     let w = frames.len();
@@ -180,7 +207,8 @@ pub fn load_window(
     let at = Location::at(&episode.source).episode(episode.key.clone());
     for (v, view) in episode.views.iter().take(loader.views).enumerate() {
         view_mask[v] = true;
-        let decoded = frames_rgb(&view.frames, &at.clone().field(view.name.clone()), frames)?;
+        let view_at = at.clone().field(view.name.clone());
+        let decoded = frames_rgb_from(&view.frames, &view_at, frames, decoders)?;
         for (f, img) in decoded.iter().enumerate() {
             let o = (f * loader.views + v) * per_image;
             images[o..o + per_image].copy_from_slice(&resize_with_pad(img, loader.image_size));
@@ -322,6 +350,9 @@ fn worker(
     config: &LoaderConfig,
     per_epoch: u64,
 ) {
+    // Each worker keeps its files' decoders between batches: a window at or just after the
+    // last one in a file continues from there.
+    let mut decoders = Decoders::new(Av1Options::default());
     loop {
         let (b, order) = {
             let mut state = lock(&shared.state);
@@ -354,8 +385,13 @@ fn worker(
         let batch = order[in_epoch * bs..(in_epoch + 1) * bs]
             .iter()
             .map(|&(s, i)| {
-                let (sample, images, view_mask) =
-                    load_sample(mixture.sources[s].0.as_ref(), i, sample_config, config)?;
+                let (sample, images, view_mask) = load_sample_from(
+                    mixture.sources[s].0.as_ref(),
+                    i,
+                    sample_config,
+                    config,
+                    &mut decoders,
+                )?;
                 Ok(LoadedSample {
                     sample,
                     source: s,
