@@ -2,15 +2,20 @@
 //! units both we and PyTorch (`scripts/bench_reference.py`) measure, so that the two can be
 //! compared as a ratio on the same machine in the same run; and the latency of one re-plan of the
 //! rolling-horizon scheme (plan, greedy captions, T Euler steps), the figure that decides a
-//! robot's control rate.
+//! robot's control rate. And frames/s of the in-process AV1 decoder, against PyAV's libdav1d
+//! (`scripts/bench_decode.py`) on the same file.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::sync::Mutex;
 use std::time::Instant;
 
 use burn::module::Module;
 use burn::tensor::{Bool, Device, Distribution, Int, Tensor, TensorData};
 use serde::Serialize;
+use stpi_data::error::DataError;
+use stpi_data::seed::SplitMix64;
+use stpi_data::video::{Av1Options, Decoders, VideoFile};
 use stpi_losses::LossWeights;
 use stpi_model::attention::causal_visibility;
 use stpi_model::dinov2::Dinov2Config;
@@ -673,4 +678,89 @@ fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
     v[rank - 1]
+}
+
+/// Frames/s of the in-process AV1 decoder on one file, pictures converted to RGB as the
+/// loader takes them: `sequential` over its first frames, and `windows` of W consecutive
+/// frames at random starts, each from a freshly opened file as a lone `load_window` does
+/// (`fresh`) or through one kept [`Decoders`] as a loader worker does (`kept`).
+#[derive(Debug, Serialize)]
+pub struct DecodeTiming {
+    pub frames: usize,
+    pub passes: usize,
+    pub sequential_frames_per_s: f64,
+    pub window: Option<WindowTiming>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct WindowTiming {
+    pub window: usize,
+    pub windows: usize,
+    pub fresh_frames_per_s: f64,
+    pub kept_frames_per_s: f64,
+    /// `kept` with the windows in increasing order, as a rollout or a sequential reader asks.
+    pub kept_sorted_frames_per_s: f64,
+}
+
+/// Median over `passes` of each figure in [`DecodeTiming`]; the variants alternate within a
+/// pass so that a loaded machine slows them alike.
+pub fn decode_rate(
+    path: &Path,
+    frames: usize,
+    window: Option<usize>,
+    options: Av1Options,
+    passes: usize,
+) -> Result<DecodeTiming, DataError> {
+    let times = VideoFile::open(path)?.frame_times().to_vec();
+    let n = frames.min(times.len());
+    let starts: Vec<usize> = match window {
+        Some(w) if w <= times.len() => {
+            let mut rng = SplitMix64::new(0);
+            (0..n / w)
+                .map(|_| (rng.unit() * (times.len() - w + 1) as f64) as usize)
+                .collect()
+        }
+        _ => Vec::new(),
+    };
+    let mut sorted = starts.clone();
+    sorted.sort_unstable();
+    let (mut sequential, mut fresh, mut kept, mut kept_sorted) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..passes.max(1) {
+        let start = Instant::now();
+        let mut decoders = Decoders::new(options);
+        // In chunks, as a loader asks, so that memory stays flat however many frames.
+        for chunk in times[..n].chunks(32) {
+            decoders.decode_at(path, chunk)?;
+        }
+        sequential.push(n as f64 / start.elapsed().as_secs_f64());
+        let Some(w) = window.filter(|_| !starts.is_empty()) else {
+            continue;
+        };
+        let delivered = (starts.len() * w) as f64;
+        let start = Instant::now();
+        for &s in &starts {
+            VideoFile::open(path)?.decode_at(&times[s..s + w])?;
+        }
+        fresh.push(delivered / start.elapsed().as_secs_f64());
+        for (order, rates) in [(&starts, &mut kept), (&sorted, &mut kept_sorted)] {
+            let start = Instant::now();
+            let mut decoders = Decoders::new(options);
+            for &s in order {
+                decoders.decode_at(path, &times[s..s + w])?;
+            }
+            rates.push(delivered / start.elapsed().as_secs_f64());
+        }
+    }
+    Ok(DecodeTiming {
+        frames: n,
+        passes: passes.max(1),
+        sequential_frames_per_s: median(sequential),
+        window: window.filter(|_| !starts.is_empty()).map(|w| WindowTiming {
+            window: w,
+            windows: starts.len(),
+            fresh_frames_per_s: median(fresh),
+            kept_frames_per_s: median(kept),
+            kept_sorted_frames_per_s: median(kept_sorted),
+        }),
+    })
 }

@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
 use stpi_cli::bench::{
-    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, mid_size, serve_latency,
-    step_preset, training_step,
+    GemmaCase, decode_rate, gemma_forward_backward, infer_latency, matmul_gflops, mid_size,
+    serve_latency, step_preset, training_step,
 };
 use stpi_cli::device::DeviceChoice;
+use stpi_data::video::Av1Options;
 use stpi_kernels::on_compute_pool;
 use stpi_model::groups::ALL_GROUPS;
 use stpi_model::recompute::Checkpointing;
@@ -40,6 +41,12 @@ use stpi_train::trained::Trained;
 ///
 ///   stpi-bench serve --checkpoint runs/smoke/stage3 --iters 20
 ///   stpi-bench serve --checkpoint runs/smoke/stage3 --preset mid --iters 5
+///
+/// Frames/s of the in-process AV1 decoder on one LeRobot video (compare with
+/// `scripts/bench_decode.py` on the same file and threads, or run both with
+/// `scripts/bench_decode.sh`):
+///
+///   stpi-bench decode --video file-000.mp4 --frames 600 --threads 1 --window 4
 #[derive(Parser)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Cli {
@@ -112,6 +119,28 @@ enum Command {
         /// Every weight stored, and activations computed, in f32 or bf16.
         #[arg(long, default_value = "f32")]
         precision: Dtype,
+    },
+    /// Frames/s of the in-process AV1 decoder (RGB pictures) on one MP4 file.
+    Decode {
+        #[arg(long, value_name = "FILE.mp4")]
+        video: PathBuf,
+        /// Frames decoded in order from the first (at most the file's).
+        #[arg(long, default_value_t = 600)]
+        frames: usize,
+        /// rav1d's n_threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// rav1d's max_frame_delay: frames decoded in parallel; 0 lets rav1d choose from the
+        /// threads, as ffmpeg's libdav1d wrapper does.
+        #[arg(long, default_value_t = 0)]
+        frame_delay: usize,
+        /// Also time random windows of this many consecutive frames (frames / W of them),
+        /// each from a fresh decoder and through one kept open.
+        #[arg(long)]
+        window: Option<usize>,
+        /// Repetitions; medians are reported.
+        #[arg(long, default_value_t = 3)]
+        passes: usize,
     },
     /// Round trips through stpi-serve (one client, 127.0.0.1) against the same plan in process.
     Serve {
@@ -201,6 +230,21 @@ fn run(cli: Cli, device: Device) {
             (steps, batch, precision),
             (warmup, iters),
             &device,
+        ),
+        Command::Decode {
+            video,
+            frames,
+            threads,
+            frame_delay,
+            window,
+            passes,
+        } => bench_decode(
+            &video,
+            (frames, window, passes),
+            Av1Options {
+                threads,
+                frame_delay,
+            },
         ),
         Command::Serve { .. } => unreachable!("run off the compute pool by main"),
     };
@@ -330,6 +374,30 @@ fn bench_infer(
         "weight_mb": precision::weight_bytes(&model) as f64 / f64::from(1u32 << 20),
         "model": checkpoint.map_or(preset, |p| p.display().to_string()),
         "shape": model.config.shape,
+        "timing": timing,
+    }))
+}
+
+fn bench_decode(
+    video: &Path,
+    (frames, window, passes): (usize, Option<usize>, usize),
+    options: Av1Options,
+) -> Result<serde_json::Value, Refusal> {
+    if frames == 0 || passes == 0 || options.threads == 0 || window == Some(0) {
+        return Err(usage(
+            "--frames, --passes, --threads and --window must be at least 1",
+        ));
+    }
+    let timing = decode_rate(video, frames, window, options, passes).map_err(|e| Refusal {
+        message: e.to_string(),
+        status: 1,
+    })?;
+    Ok(serde_json::json!({
+        "video": video.display().to_string(),
+        "decoder": "rav1d",
+        "asm": stpi_data::video::AV1_ASM,
+        "decoder_threads": options.threads,
+        "frame_delay": options.frame_delay,
         "timing": timing,
     }))
 }
