@@ -6,6 +6,18 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# rav1d's AV1 assembly (the default `av1-asm` feature) needs nasm on x86-64: installed here
+# where apt can, as .ci/run does; elsewhere the build stops with rav1d's message naming it.
+if [ "$(uname -m)" = x86_64 ] && ! command -v nasm >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then apt=(apt-get); else apt=(sudo apt-get); fi
+  if command -v apt-get >/dev/null 2>&1; then
+    "${apt[@]}" install -y -q nasm >/dev/null ||
+      { "${apt[@]}" update -q >/dev/null && "${apt[@]}" install -y -q nasm >/dev/null; }
+  else
+    echo "smoke_train.sh: install nasm (>= 2.14) for rav1d's assembly, or build with --no-default-features" >&2
+  fi
+fi
+
 cargo build --workspace --all-targets
 # Where cargo put the binaries: CARGO_TARGET_DIR when set, as cargo itself reads it.
 train=${CARGO_TARGET_DIR:-target}/debug/stpi-train
