@@ -5,6 +5,13 @@
 #
 #   scripts/bench_compare.sh [--threads N] [stpi-bench gemma flags ...]
 #   scripts/bench_compare.sh step [--threads N] --preset mid --batch 2 [--warmup N --iters N]
+#   scripts/bench_compare.sh infer [--threads N] [--preset mid] [--eager-only] [--warmup N --iters N]
+#
+# `infer` compares the latency of one action chunk (plan + T Euler steps over its cache, batch 1)
+# with `scripts/bench_reference.py --infer` in eager PyTorch and under torch.compile (ratio < 1
+# means we are faster). It builds nothing: it runs $STPI_BENCH, by default stpi-bench of the
+# release build (`cargo build --release -p stpi-cli --bin stpi-bench`) under $CARGO_TARGET_DIR
+# or target/.
 #   PYTHON=/path/to/venv/bin/python scripts/bench_compare.sh --width 512 --depth 4 --heads 8 \
 #       --kv-heads 1 --head-dim 64 --mlp 2048 --seq 256 --batch 2
 set -euo pipefail
@@ -12,7 +19,10 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-/work/venvs/parity/bin/python}
 threads=$(nproc)
 mode=gemma
-if [ "${1:-}" = step ]; then mode=step; shift; fi
+case "${1:-}" in step | infer) mode=$1; shift ;; esac
+if [ "$mode" = infer ]; then
+  exec scripts/bench_infer.sh "$@"
+fi
 args=()
 while [ $# -gt 0 ]; do
   case "$1" in

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import statistics
@@ -61,6 +62,12 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--attn", choices=["eager", "sdpa"], default="eager", help="HF attention implementation")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stpi", choices=sorted(STPI_PRESETS), help="time a full ST-π training step instead")
+    p.add_argument("--infer", action="store_true",
+                   help="with --stpi: time action sampling (plan + T Euler steps) instead of the step")
+    p.add_argument("--steps", type=int, default=10, help="with --infer: T, Euler steps per chunk")
+    p.add_argument("--compile", action="store_true", help="with --infer: also time it under torch.compile")
+    p.add_argument("--compile-budget-s", type=int, default=300,
+                   help="with --compile: give up compiling (and report why) after this many seconds")
     return p.parse_args()
 
 
@@ -87,9 +94,10 @@ STPI_PRESETS = {
 }
 
 
-def stpi_step(args: argparse.Namespace) -> dict:
-    """Times the ST-π training step of `stpi-bench step` (see the module docstring)."""
-    import math
+def build_stpi(args: argparse.Namespace):
+    """The ST-π network of `stpi-bench step|infer --preset` in PyTorch (see the module docstring),
+    seeded with `args.seed`, and a synthetic batch of `args.batch` samples."""
+    from types import SimpleNamespace
 
     import torch
     import torch.nn.functional as F
@@ -104,7 +112,6 @@ def stpi_step(args: argparse.Namespace) -> dict:
     )
     from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb
 
-    base_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     cfg = STPI_PRESETS[args.stpi]
     L, E, Vc, G, T, S = cfg["llm"], cfg["expert"], cfg["vision"], cfg["geometry"], cfg["time"], cfg["shape"]
     D, De, A = L["width"], E["width"], cfg["action_dim"]
@@ -113,6 +120,8 @@ def stpi_step(args: argparse.Namespace) -> dict:
     pooled = (grid // S["pool"]) ** 2
     obs_tokens = V * (grid * grid + (W - 1) * pooled)
     seq = obs_tokens + S["instruction"] + K * (M + 2 + S["caption"])
+    prompts_at = obs_tokens + S["instruction"]
+    block = M + 2
 
     class AdaRms(nn.Module):
         """x / rms(x) · (1 + scale) + shift, gate returned (π0.5 adaRMS)."""
@@ -139,7 +148,8 @@ def stpi_step(args: argparse.Namespace) -> dict:
             self.up = nn.Linear(De, E["mlp"], bias=False)
             self.down = nn.Linear(E["mlp"], De, bias=False)
 
-        def forward(self, x, cond, cos, sin, past_k, past_v):
+        def forward(self, x, cond, cos, sin, past_k, past_v, bias=None):
+            """bias: None (every key visible) or additive [b, 1, s, past + s]."""
             b, s, _ = x.shape
             hd, nh, nkv = L["head_dim"], L["heads"], L["kv_heads"]
             y, g = self.norm1(x, cond)
@@ -149,13 +159,28 @@ def stpi_step(args: argparse.Namespace) -> dict:
             q, k = apply_rotary_pos_emb(q, k, cos, sin)
             k = torch.cat([past_k, k], 2).repeat_interleave(nh // nkv, 1)
             v = torch.cat([past_v, v], 2).repeat_interleave(nh // nkv, 1)
-            probs = (q @ k.transpose(2, 3) / math.sqrt(hd)).softmax(-1)
+            scores = q @ k.transpose(2, 3) / math.sqrt(hd)
+            probs = (scores if bias is None else scores + bias).softmax(-1)
             x = x + self.o((probs @ v).transpose(1, 2).reshape(b, s, nh * hd)) * g
             y, g = self.norm2(x, cond)
             return x + self.down(F.gelu(self.gate(y), approximate="tanh") * self.up(y)) * g
 
     def head(n: int) -> nn.Module:
         return nn.Sequential(nn.LayerNorm(D), nn.Linear(D, D), nn.GELU(), nn.Linear(D, n))
+
+    def generator_bias(spatial: bool):
+        """`Generator::visibility` (dual_generator.rs) of the spatial or the temporal pass as an
+        additive mask: f_4D, s_1 and x_1 (spatial) or τ_1 (temporal), then the action tokens,
+        all of them (spatial) or causally (temporal). [1, 1, H, seq + H]."""
+        reads = torch.zeros(seq, dtype=torch.bool)
+        reads[:obs_tokens] = True
+        reads[prompts_at:prompts_at + M] = True
+        reads[prompts_at + M + (0 if spatial else 1)] = True
+        actions = torch.ones(H, H, dtype=torch.bool)
+        if not spatial:
+            actions = actions.tril()
+        visible = torch.cat([reads.expand(H, seq), actions], 1)
+        return torch.zeros(H, seq + H).masked_fill(~visible, float("-inf"))[None, None]
 
     class StPiReference(nn.Module):
         def __init__(self):
@@ -198,7 +223,9 @@ def stpi_step(args: argparse.Namespace) -> dict:
             history = F.avg_pool2d(history, p).permute(0, 2, 3, 1).reshape(B, (W - 1) * V * pooled, D)
             return torch.cat([history, current], 1)
 
-        def forward(self, batch):
+        def plan(self, batch):
+            """One VLM forward over [f_4D][instruction][prompt blocks][captions]: the final-normed
+            hidden states and every layer's (keys, values), [b, kv_heads, seq, head_dim] each."""
             embed = self.llm.embed_tokens
             captions = batch["captions"].view(B, K * S["caption"])
             x = torch.cat([
@@ -209,9 +236,36 @@ def stpi_step(args: argparse.Namespace) -> dict:
             ], 1)
             # GemmaModel scales inputs_embeds by √D itself; divide so the sequence is as built.
             out = self.llm(inputs_embeds=x / math.sqrt(D), use_cache=True)
-            hidden, cache = out.last_hidden_state, out.past_key_values
-            prompts_at = obs_tokens + S["instruction"]
-            block = M + 2
+            cache = [(layer.keys, layer.values) for layer in out.past_key_values.layers]
+            return out.last_hidden_state, cache
+
+        def velocity(self, cache, noisy, tau, masked: bool):
+            """`StPi::velocity`: both generator passes of the expert over the cached prefix,
+            fused with α = τ. Under `masked` each pass reads what its generator may (inference);
+            without, every key (the training step's reference, whose cost is the same)."""
+            half = De // 2
+            period = 4e-3 * (4.0 / 4e-3) ** torch.linspace(0, 1, half)
+            angle = (1 - tau)[:, None] / period * 2 * math.pi
+            cond = F.silu(self.time_out(F.silu(self.time_in(torch.cat([angle.sin(), angle.cos()], -1)))))
+            # Actions sit right after x_1.
+            positions = torch.arange(prompts_at + M + 1, prompts_at + M + 1 + H).expand(B, H)
+            cos, sin = self.llm.rotary_emb(noisy, positions)
+            suffix = self.action_in(noisy)
+            velocities = []
+            for spatial in (True, False):
+                bias = generator_bias(spatial) if masked else None
+                y = suffix
+                for layer, (past_k, past_v) in zip(self.expert_layers, cache):
+                    y = layer(y, cond, cos, sin, past_k, past_v, bias)
+                velocities.append(-self.action_out(self.expert_norm(y, cond)[0]))
+            alpha = tau[:, None, None]
+            return alpha * velocities[1] + (1 - alpha) * velocities[0]
+
+        def forward(self, batch):
+            """The training objective of `stpi-bench step`."""
+            hidden, cache = self.plan(batch)
+            embed = self.llm.embed_tokens
+            captions = batch["captions"].view(B, K * S["caption"])
             semantic = [prompts_at + k * block + M - 1 for k in range(K)]
             caption_at = prompts_at + K * block
             predictors = [i for k in range(K) for i in
@@ -224,27 +278,12 @@ def stpi_step(args: argparse.Namespace) -> dict:
             tau = torch.rand(B)
             noise = torch.randn(B, H, A)
             noisy = tau[:, None, None] * batch["actions"] + (1 - tau[:, None, None]) * noise
-            half = De // 2
-            period = 4e-3 * (4.0 / 4e-3) ** torch.linspace(0, 1, half)
-            angle = (1 - tau)[:, None] / period * 2 * math.pi
-            cond = F.silu(self.time_out(F.silu(self.time_in(torch.cat([angle.sin(), angle.cos()], -1)))))
-            positions = torch.arange(seq, seq + H).expand(B, H)
-            cos, sin = self.llm.rotary_emb(noisy, positions)
-            suffix = self.action_in(noisy)
-            velocities = []
-            for _ in range(2):  # the spatial and the temporal generator
-                y = suffix
-                for i, layer in enumerate(self.expert_layers):
-                    y = layer(y, cond, cos, sin, cache.layers[i].keys, cache.layers[i].values)
-                velocities.append(-self.action_out(self.expert_norm(y, cond)[0]))
-            alpha = tau[:, None, None]
-            velocity = alpha * velocities[1] + (1 - alpha) * velocities[0]
+            velocity = self.velocity(cache, noisy, tau, masked=False)
             flow = F.mse_loss(velocity, batch["actions"] - noise)
             return lm + 5 * spatial + 5 * temporal + 10 * flow
 
     torch.manual_seed(args.seed)
-    model = StPiReference().train()
-    params = sum(p.numel() for p in model.parameters())
+    model = StPiReference()
     images, size = W * V, Vc["image"]
     ids = lambda *shape: torch.randint(2, 52, shape)
     batch = {
@@ -257,6 +296,17 @@ def stpi_step(args: argparse.Namespace) -> dict:
         "temporal": torch.rand(B, K) * 5,
         "actions": torch.randn(B, H, A),
     }
+    return SimpleNamespace(model=model, batch=batch, seq=seq, horizon=H, action_dim=A)
+
+
+def stpi_step(args: argparse.Namespace) -> dict:
+    """Times the ST-π training step of `stpi-bench step` (see the module docstring)."""
+    import torch
+
+    base_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    net = build_stpi(args)
+    model, batch, B, seq = net.model.train(), net.batch, args.batch, net.seq
+    params = sum(p.numel() for p in model.parameters())
     optim = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-2)
 
     def step() -> tuple[float, float, float, float]:
@@ -308,6 +358,104 @@ def stpi_step(args: argparse.Namespace) -> dict:
     }
 
 
+def stpi_infer(args: argparse.Namespace) -> dict:
+    """Times one action chunk of `stpi-bench infer --preset P --chunk-only`: the plan (one VLM
+    forward, its keys/values kept) and T Euler steps of the fused dual generator over that cache,
+    in eager PyTorch and, with --compile, under `torch.compile` (interleaved, one iteration of
+    each in turn), all under `torch.inference_mode()`."""
+    import signal
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    base_rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    net = build_stpi(args)
+    model, batch, B, steps = net.model.eval(), net.batch, args.batch, args.steps
+    params = sum(p.numel() for p in model.parameters())
+
+    def velocity(cache, noisy, tau):
+        return model.velocity(cache, noisy, tau, masked=True)
+
+    def chunk(plan, velocity) -> tuple[float, float, float]:
+        t0 = time.perf_counter()
+        _, cache = plan(batch)
+        t1 = time.perf_counter()
+        actions = torch.randn(B, net.horizon, net.action_dim)
+        for i in range(steps):
+            tau = torch.full((B,), i / steps)
+            actions = actions + velocity(cache, actions, tau) / steps
+        t2 = time.perf_counter()
+        return t2 - t0, t1 - t0, t2 - t1
+
+    variants = {"eager": (model.plan, velocity)}
+    result = {}
+    with torch.inference_mode():
+        with FlopCounterMode(display=False) as counter:
+            chunk(*variants["eager"])
+        gflop = counter.get_total_flops() / 1e9
+        if args.compile:
+            compiled = (torch.compile(model.plan), torch.compile(velocity))
+
+            def out_of_time(*_):
+                raise TimeoutError(f"compiling took over {args.compile_budget_s} s")
+
+            signal.signal(signal.SIGALRM, out_of_time)
+            signal.alarm(args.compile_budget_s)
+            start = time.perf_counter()
+            try:
+                chunk(*compiled)
+                variants["compiled"] = compiled
+                result["compile_s"] = round(time.perf_counter() - start, 1)
+            except Exception as e:  # noqa: BLE001 — any failure is the figure to report
+                result["compile_error"] = f"{type(e).__name__}: {e}"[:500]
+            finally:
+                signal.alarm(0)
+        for _ in range(args.warmup):
+            for v in variants.values():
+                chunk(*v)
+        times = {name: [] for name in variants}
+        for _ in range(args.iters):
+            for name, v in variants.items():
+                times[name].append(chunk(*v))
+
+    def summary(t: list) -> dict:
+        ms = lambda i: [x[i] * 1e3 for x in t]
+        return {
+            "chunk_ms_p50": round(percentile(ms(0), 0.5), 3),
+            "chunk_ms_p90": round(percentile(ms(0), 0.9), 3),
+            "plan_ms_p50": round(percentile(ms(1), 0.5), 3),
+            "sample_ms_p50": round(percentile(ms(2), 0.5), 3),
+            "euler_step_ms_p50": round(percentile(ms(2), 0.5) / steps, 3),
+        }
+
+    return {
+        "impl": "pytorch",
+        "torch": torch.__version__,
+        "threads": args.threads,
+        "attn": args.attn,
+        "preset": args.stpi,
+        "params": params,
+        "batch": B,
+        "vlm_tokens": net.seq,
+        "sampler_steps": steps,
+        "iters": args.iters,
+        **{name: summary(t) for name, t in times.items()},
+        **result,
+        "model_gflop_per_chunk": round(gflop, 2),
+        "matmul_gflops": round(matmul_gflops(torch), 2),
+        "base_rss_mb": round(base_rss_kb / 1024, 1),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "loadavg_1m": round(os.getloadavg()[0], 2),
+    }
+
+
+def percentile(values: list, q: float) -> float:
+    """The `q` quantile by nearest rank, as `stpi-bench` takes it."""
+    values = sorted(values)
+    rank = min(max(math.ceil(q * len(values)), 1), len(values))
+    return values[rank - 1]
+
+
 def matmul_gflops(torch, n: int = 1024, reps: int = 5) -> float:
     a = torch.randn(n, n)
     b = torch.randn(n, n)
@@ -331,7 +479,7 @@ def main() -> None:
     except RuntimeError:
         pass
     if args.stpi:
-        print(json.dumps(stpi_step(args)))
+        print(json.dumps(stpi_infer(args) if args.infer else stpi_step(args)))
         return
     import transformers
     from transformers import GemmaConfig, GemmaModel

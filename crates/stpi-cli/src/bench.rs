@@ -19,7 +19,7 @@ use stpi_model::gemma::GemmaConfig;
 use stpi_model::groups::{ALL_GROUPS, Group};
 use stpi_model::recompute::Checkpointing;
 use stpi_model::siglip::SiglipConfig;
-use stpi_model::stpi::{SampleShape, StPi, StPiConfig};
+use stpi_model::stpi::{Observations, SampleShape, StPi, StPiConfig, TextInputs};
 use stpi_model::synthetic::synthetic_inputs;
 use stpi_model::time_encoder::TimeEncoderConfig;
 use stpi_serve::client::{Client, libero_observation};
@@ -464,93 +464,129 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median milliseconds of each part of one re-plan.
+/// Latency of one action chunk (the plan, then T Euler steps over its cache) and, unless only
+/// the chunk is timed, of the rest of a re-plan; milliseconds, medians unless named otherwise.
 #[derive(Debug, Serialize)]
 pub struct InferTiming {
     pub batch: usize,
     /// T.
     pub sampler_steps: usize,
+    /// One action chunk: the plan, then the T steps, ending with the chunk on the host. The
+    /// unit `scripts/bench_reference.py --infer` times in PyTorch.
+    pub chunk_ms_p50: f64,
+    pub chunk_ms_p90: f64,
     /// One VLM forward (prefix, prompts, captions) with its KV cache.
     pub plan_ms: f64,
-    /// Greedy decoding of all K captions: up to caption_tokens VLM forwards.
-    pub greedy_captions_ms: f64,
-    /// VLM forwards the greedy decoding ran (it stops once every caption has ended).
-    pub greedy_passes: usize,
     /// T Euler steps of the dual generator on the cached prefix.
     pub sample_ms: f64,
     pub euler_step_ms: f64,
+    /// Greedy decoding of all K captions: up to caption_tokens VLM forwards.
+    pub greedy_captions_ms: Option<f64>,
+    /// VLM forwards the greedy decoding ran (it stops once every caption has ended).
+    pub greedy_passes: Option<usize>,
     /// The same T steps without the prefix cache: each step runs the whole VLM forward again
     /// before the expert, as a model without a KV cache would.
-    pub sample_uncached_ms: f64,
+    pub sample_uncached_ms: Option<f64>,
     /// What a re-plan costs: greedy captions (whose first pass is the plan) + sampling.
-    pub replan_ms: f64,
+    pub replan_ms: Option<f64>,
     pub peak_rss_mb: Option<f64>,
 }
 
+/// What [`infer_latency`] times.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InferParts {
+    /// The action chunk alone (plan + T steps).
+    Chunk,
+    /// Also greedy caption decoding and the uncached T steps.
+    Replan,
+}
+
+/// The rest of a re-plan, per repetition.
+struct ReplanTimes {
+    greedy_ms: f64,
+    passes: usize,
+    uncached_ms: f64,
+}
+
 /// Latency of the inference path on `model` for synthetic inputs: `warmup` untimed repetitions,
-/// then `iters` (≥ 1) timed ones, medians reported.
+/// then `iters` (≥ 1) timed ones.
 pub fn infer_latency(
     model: &StPi,
-    batch: usize,
-    steps: usize,
-    warmup: usize,
-    iters: usize,
+    (batch, steps): (usize, usize),
+    (warmup, iters): (usize, usize),
+    parts: InferParts,
     device: &Device,
 ) -> InferTiming {
     let (obs, text) = synthetic_inputs(&model.config, batch, device);
-    let (mut plan_ms, mut greedy_ms, mut sample_ms) = (Vec::new(), Vec::new(), Vec::new());
-    let mut uncached_ms = Vec::new();
-    let c = &model.config;
-    let noise = seeded_noise([batch, c.shape.horizon, c.action_dim], 0, device);
-    let tau = vec![0.5f32; batch];
-    let mut passes = 0;
+    let (mut plan_ms, mut sample_ms, mut chunk_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let mut replans = Vec::new();
     for i in 0..warmup + iters {
         device.sync().expect("device sync");
         let start = Instant::now();
         let plan = model.plan(&obs, text.clone());
         device.sync().expect("device sync");
         let t_plan = ms(start);
-
         let start = Instant::now();
-        let decoded = decode_greedy(model, &obs, &text, 1, 0);
-        device.sync().expect("device sync");
-        let t_greedy = ms(start);
-        let c = model.config.shape.caption_tokens;
-        passes = (0..c)
-            .filter(|&slot| decoded.valid.chunks(c).any(|caption| caption[slot]))
-            .count();
-
-        let start = Instant::now();
-        let actions = sample_actions(model, &plan, steps, i as u64);
-        let _ = actions.into_data();
+        let _ = sample_actions(model, &plan, steps, i as u64).into_data();
         let t_sample = ms(start);
-
-        let start = Instant::now();
-        for _ in 0..steps {
-            let fresh = model.plan(&obs, text.clone());
-            let _ = model.velocity(&fresh, noise.clone(), &tau).into_data();
-        }
-        let t_uncached = ms(start);
+        drop(plan);
+        let replan = (parts == InferParts::Replan).then(|| replan_times(model, &obs, &text, steps));
         if i >= warmup {
             plan_ms.push(t_plan);
-            greedy_ms.push(t_greedy);
             sample_ms.push(t_sample);
-            uncached_ms.push(t_uncached);
+            chunk_ms.push(t_plan + t_sample);
+            replans.extend(replan);
         }
     }
-    let (plan_ms, greedy_captions_ms, sample_ms) =
-        (median(plan_ms), median(greedy_ms), median(sample_ms));
+    let sample_ms = median(sample_ms);
+    let greedy_captions_ms =
+        (!replans.is_empty()).then(|| median(replans.iter().map(|r| r.greedy_ms).collect()));
     InferTiming {
         batch,
         sampler_steps: steps,
-        plan_ms,
-        greedy_captions_ms,
-        greedy_passes: passes,
+        chunk_ms_p50: percentile(chunk_ms.clone(), 0.5),
+        chunk_ms_p90: percentile(chunk_ms, 0.9),
+        plan_ms: median(plan_ms),
         sample_ms,
         euler_step_ms: sample_ms / steps.max(1) as f64,
-        sample_uncached_ms: median(uncached_ms),
-        replan_ms: greedy_captions_ms + sample_ms,
+        greedy_captions_ms,
+        greedy_passes: replans.last().map(|r| r.passes),
+        sample_uncached_ms: (!replans.is_empty())
+            .then(|| median(replans.iter().map(|r| r.uncached_ms).collect())),
+        replan_ms: greedy_captions_ms.map(|greedy| greedy + sample_ms),
         peak_rss_mb: peak_rss_mb(),
+    }
+}
+
+/// Greedy caption decoding, and T steps that each rerun the VLM instead of reading its cache.
+fn replan_times(model: &StPi, obs: &Observations, text: &TextInputs, steps: usize) -> ReplanTimes {
+    let device = text.instruction_ids.device();
+    let start = Instant::now();
+    let decoded = decode_greedy(model, obs, text, 1, 0);
+    device.sync().expect("device sync");
+    let greedy_ms = ms(start);
+    let c = model.config.shape.caption_tokens;
+    let passes = (0..c)
+        .filter(|&slot| decoded.valid.chunks(c).any(|caption| caption[slot]))
+        .count();
+    drop(decoded);
+
+    let batch = text.instruction_ids.dims()[0];
+    let noise = seeded_noise(
+        [batch, model.config.shape.horizon, model.config.action_dim],
+        0,
+        &device,
+    );
+    let tau = vec![0.5f32; batch];
+    let start = Instant::now();
+    for _ in 0..steps {
+        let fresh = model.plan(obs, text.clone());
+        let _ = model.velocity(&fresh, noise.clone(), &tau).into_data();
+    }
+    ReplanTimes {
+        greedy_ms,
+        passes,
+        uncached_ms: ms(start),
     }
 }
 

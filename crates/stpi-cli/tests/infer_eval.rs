@@ -402,6 +402,8 @@ fn bench_times_a_replan_of_the_checkpoint() {
     let report: Value = serde_json::from_str(out.trim()).unwrap();
     let timing = &report["timing"];
     for key in [
+        "chunk_ms_p50",
+        "chunk_ms_p90",
         "plan_ms",
         "greedy_captions_ms",
         "sample_ms",
@@ -412,6 +414,17 @@ fn bench_times_a_replan_of_the_checkpoint() {
     }
     assert_eq!(timing["sampler_steps"], 3);
     assert!((1..=4).contains(&timing["greedy_passes"].as_u64().unwrap()));
+    // The chunk is the plan followed by the sampling, each repetition timed as one.
+    let p50 = timing["chunk_ms_p50"].as_f64().unwrap();
+    assert!(p50 <= timing["chunk_ms_p90"].as_f64().unwrap());
+
+    let out = ok(
+        BENCH,
+        &["infer", "--checkpoint", run, "--chunk-only", "--iters", "1"],
+    );
+    let timing = serde_json::from_str::<Value>(out.trim()).unwrap()["timing"].clone();
+    in_range(&timing["chunk_ms_p50"], "chunk_ms_p50", 0.0, 60_000.0);
+    assert!(timing["greedy_captions_ms"].is_null() && timing["replan_ms"].is_null());
 }
 
 #[test]

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use burn::tensor::Device;
 use clap::{Parser, Subcommand};
 use stpi_cli::bench::{
-    GemmaCase, gemma_forward_backward, infer_latency, matmul_gflops, mid_size, serve_latency,
-    step_preset, training_step,
+    GemmaCase, InferParts, gemma_forward_backward, infer_latency, matmul_gflops, mid_size,
+    serve_latency, step_preset, training_step,
 };
 use stpi_cli::device::DeviceChoice;
 use stpi_kernels::on_compute_pool;
@@ -33,6 +33,7 @@ use stpi_train::trained::Trained;
 /// steps), on a trained checkpoint or a randomly initialised preset:
 ///
 ///   stpi-bench infer --checkpoint runs/smoke/stage3 --steps 10
+///   stpi-bench infer --preset mid --chunk-only   (against bench_reference.py --stpi mid --infer)
 ///   stpi-bench --device cuda:0 infer --preset paper --steps 10
 ///
 /// Round trips through stpi-serve (openpi's websocket protocol on 127.0.0.1) against the same
@@ -95,7 +96,8 @@ enum Command {
         /// A run or checkpoint folder to time (default: a randomly initialised --preset).
         #[arg(long, value_name = "RUN_OR_CHECKPOINT")]
         checkpoint: Option<PathBuf>,
-        /// tiny or paper; ignored with --checkpoint.
+        /// tiny, mid (91.8 M parameters, `stpi-bench step`'s) or paper; ignored with
+        /// --checkpoint.
         #[arg(long, default_value = "tiny")]
         preset: String,
         /// T: Euler steps per chunk.
@@ -106,12 +108,16 @@ enum Command {
         /// Untimed repetitions before measuring.
         #[arg(long, default_value_t = 1)]
         warmup: usize,
-        /// Timed repetitions; medians are reported.
+        /// Timed repetitions; medians (and the chunk's p90) are reported.
         #[arg(long, default_value_t = 5)]
         iters: usize,
         /// Every weight stored, and activations computed, in f32 or bf16.
         #[arg(long, default_value = "f32")]
         precision: Dtype,
+        /// Time the action chunk (plan + T steps) only, not greedy captions and uncached
+        /// sampling: what `scripts/bench_compare.sh infer` compares with PyTorch.
+        #[arg(long)]
+        chunk_only: bool,
     },
     /// Round trips through stpi-serve (one client, 127.0.0.1) against the same plan in process.
     Serve {
@@ -195,13 +201,21 @@ fn run(cli: Cli, device: Device) {
             warmup,
             iters,
             precision,
-        } => bench_infer(
-            checkpoint,
-            preset,
-            (steps, batch, precision),
-            (warmup, iters),
-            &device,
-        ),
+            chunk_only,
+        } => {
+            let parts = if chunk_only {
+                InferParts::Chunk
+            } else {
+                InferParts::Replan
+            };
+            bench_infer(
+                checkpoint,
+                preset,
+                (steps, batch, precision),
+                (warmup, iters, parts),
+                &device,
+            )
+        }
         Command::Serve { .. } => unreachable!("run off the compute pool by main"),
     };
     report(measured, &cli.device);
@@ -301,7 +315,7 @@ fn bench_infer(
     checkpoint: Option<PathBuf>,
     preset: String,
     (steps, batch, precision): (usize, usize, Dtype),
-    (warmup, iters): (usize, usize),
+    (warmup, iters, parts): (usize, usize, InferParts),
     device: &Device,
 ) -> Result<serde_json::Value, Refusal> {
     if iters == 0 || steps == 0 || batch == 0 {
@@ -318,19 +332,26 @@ fn bench_infer(
                 .model
         }
         None => match preset.as_str() {
-            "tiny" => StPiConfig::tiny().init(device),
             "paper" => StPiConfig::paper().init(device),
-            other => return Err(usage(format!("--preset {other}: expected tiny or paper"))),
+            name => match step_preset(name) {
+                Some(config) => config.init(device),
+                None => {
+                    return Err(usage(format!(
+                        "--preset {name}: expected tiny, mid or paper"
+                    )));
+                }
+            },
         },
     };
     let model = precision::apply(model, &ALL_GROUPS, Precision::uniform(precision));
-    let timing = infer_latency(&model, batch, steps, warmup, iters, device);
+    let timing = infer_latency(&model, (batch, steps), (warmup, iters), parts, device);
     Ok(serde_json::json!({
         "precision": precision.name(),
         "weight_mb": precision::weight_bytes(&model) as f64 / f64::from(1u32 << 20),
         "model": checkpoint.map_or(preset, |p| p.display().to_string()),
         "shape": model.config.shape,
         "timing": timing,
+        "matmul_gflops": matmul_gflops(device, 10),
     }))
 }
 
