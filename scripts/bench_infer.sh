@@ -26,7 +26,7 @@ if [ ! -x "$bench" ]; then
 fi
 common=(--batch "$batch" --steps "$steps" --warmup "$warmup" --iters "$iters")
 ours=$(RAYON_NUM_THREADS=$threads "$bench" infer --preset "$preset" --chunk-only "${common[@]}")
-theirs=$("$PYTHON" scripts/bench_reference.py --threads "$threads" --stpi "$preset" --infer $compile "${common[@]}")
+theirs=$("$PYTHON" scripts/bench_reference.py --threads "$threads" --stpi "$preset" --infer $compile --compile-budget-s 900 "${common[@]}")
 echo "$ours"
 echo "$theirs"
 "$PYTHON" - "$ours" "$theirs" <<'PY'
