@@ -6,12 +6,21 @@
 #   scripts/bench_compare.sh [--threads N] [stpi-bench gemma flags ...]
 #   scripts/bench_compare.sh step [--threads N] --preset mid --batch 2 [--warmup N --iters N]
 #   scripts/bench_compare.sh loader [--threads N] [--workers "1 2"]   (bench_loader_compare.sh)
+#   scripts/bench_compare.sh infer [--threads N] [--preset mid] [--eager-only] [--warmup N --iters N]
 #   PYTHON=/path/to/venv/bin/python scripts/bench_compare.sh --width 512 --depth 4 --heads 8 \
 #       --kv-heads 1 --head-dim 64 --mlp 2048 --seq 256 --batch 2
+#
+# `loader` (bench_loader_compare.sh) and `infer` (bench_infer.sh) have their own scripts, which
+# build nothing: they run the release stpi-bench ($STPI_BENCH, default under $CARGO_TARGET_DIR or
+# target/). `infer` compares the latency of one action chunk (plan + T Euler steps over its
+# cache, batch 1) with `scripts/bench_reference.py --infer` in eager PyTorch and under
+# torch.compile (a ratio < 1 means we are faster).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# The loader against LeRobot's has its own script, which builds nothing.
-if [ "${1:-}" = loader ]; then shift; exec scripts/bench_loader_compare.sh "$@"; fi
+case "${1:-}" in
+  loader) shift; exec scripts/bench_loader_compare.sh "$@" ;;
+  infer) shift; exec scripts/bench_infer.sh "$@" ;;
+esac
 PYTHON=${PYTHON:-/work/venvs/parity/bin/python}
 threads=$(nproc)
 mode=gemma
