@@ -333,29 +333,20 @@ def stpi_step(args: argparse.Namespace) -> dict:
         model(batch).backward()
     optim.zero_grad(set_to_none=True)
     gflop = counter.get_total_flops() / 1e9
-    return {
-        "impl": "pytorch",
-        "torch": torch.__version__,
-        "threads": args.threads,
-        "attn": args.attn,
-        "preset": args.stpi,
-        "params": params,
-        "batch": B,
-        "vlm_tokens": seq,
-        "step_ms_median": round(median(0) * 1e3, 3),
-        "step_ms_min": round(min(t[0] for t in times) * 1e3, 3),
-        "forward_ms": round(median(1) * 1e3, 3),
-        "backward_ms": round(median(2) * 1e3, 3),
-        "optimizer_ms": round(median(3) * 1e3, 3),
-        "samples_per_s": round(B / median(0), 3),
-        "tokens_per_s": round(B * seq / median(0), 1),
-        "model_gflop_per_step": round(gflop, 2),
-        "achieved_gflops": round(gflop / median(0), 2),
-        "matmul_gflops": round(matmul_gflops(torch), 2),
-        "base_rss_mb": round(base_rss_kb / 1024, 1),
-        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "loadavg_1m": round(os.getloadavg()[0], 2),
-    }
+    return stpi_report(
+        torch,
+        args,
+        (params, B, seq, base_rss_kb),
+        step_ms_median=round(median(0) * 1e3, 3),
+        step_ms_min=round(min(t[0] for t in times) * 1e3, 3),
+        forward_ms=round(median(1) * 1e3, 3),
+        backward_ms=round(median(2) * 1e3, 3),
+        optimizer_ms=round(median(3) * 1e3, 3),
+        samples_per_s=round(B / median(0), 3),
+        tokens_per_s=round(B * seq / median(0), 1),
+        model_gflop_per_step=round(gflop, 2),
+        achieved_gflops=round(gflop / median(0), 2),
+    )
 
 
 def stpi_infer(args: argparse.Namespace) -> dict:
@@ -428,6 +419,21 @@ def stpi_infer(args: argparse.Namespace) -> dict:
             "euler_step_ms_p50": round(percentile(ms(2), 0.5) / steps, 3),
         }
 
+    return stpi_report(
+        torch,
+        args,
+        (params, B, net.seq, base_rss_kb),
+        sampler_steps=steps,
+        iters=args.iters,
+        **{name: summary(t) for name, t in times.items()},
+        **result,
+        model_gflop_per_chunk=round(gflop, 2),
+    )
+
+
+def stpi_report(torch, args, shape: tuple, **figures) -> dict:
+    """One JSON report of a `--stpi` run: what ran, `figures`, then the machine's state."""
+    params, batch, seq, base_rss_kb = shape
     return {
         "impl": "pytorch",
         "torch": torch.__version__,
@@ -435,13 +441,9 @@ def stpi_infer(args: argparse.Namespace) -> dict:
         "attn": args.attn,
         "preset": args.stpi,
         "params": params,
-        "batch": B,
-        "vlm_tokens": net.seq,
-        "sampler_steps": steps,
-        "iters": args.iters,
-        **{name: summary(t) for name, t in times.items()},
-        **result,
-        "model_gflop_per_chunk": round(gflop, 2),
+        "batch": batch,
+        "vlm_tokens": seq,
+        **figures,
         "matmul_gflops": round(matmul_gflops(torch), 2),
         "base_rss_mb": round(base_rss_kb / 1024, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
