@@ -8,7 +8,7 @@ use rmpv::Value;
 use tungstenite::protocol::Role;
 use tungstenite::{Message, WebSocket};
 
-use crate::numpy::{f32_array, map, pack};
+use crate::numpy::{f32_array, map, pack, u8_array};
 
 pub struct Client {
     ws: WebSocket<TcpStream>,
@@ -65,7 +65,7 @@ pub fn libero_observation(seed: u64, prompt: &str) -> Vec<u8> {
         let data: Vec<u8> = (0..224 * 224 * 3u64)
             .map(|i| (i.wrapping_mul(2_654_435_761) ^ seed ^ salt) as u8)
             .collect();
-        ndarray_u8(data, &[224, 224, 3])
+        u8_array(data, &[224, 224, 3])
     };
     pack(&map(vec![
         ("observation/image", image(1)),
@@ -73,17 +73,4 @@ pub fn libero_observation(seed: u64, prompt: &str) -> Vec<u8> {
         ("observation/state", f32_array(&[0.1; 8], &[8])),
         ("prompt", Value::from(prompt)),
     ]))
-}
-
-fn ndarray_u8(data: Vec<u8>, shape: &[u64]) -> Value {
-    let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
-    Value::Map(vec![
-        (key("__ndarray__"), Value::Boolean(true)),
-        (key("data"), Value::Binary(data)),
-        (key("dtype"), Value::from("|u1")),
-        (
-            key("shape"),
-            Value::Array(shape.iter().map(|&d| Value::from(d)).collect()),
-        ),
-    ])
 }

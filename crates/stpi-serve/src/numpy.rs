@@ -184,11 +184,21 @@ fn decode_ndarray(map: &[(Value, Value)]) -> Result<NdArray, String> {
 /// A float32 array as the client's unpacker rebuilds it into an `np.ndarray`.
 pub fn f32_array(values: &[f32], shape: &[usize]) -> Value {
     let data: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    encoded("<f4", data, shape)
+}
+
+/// A uint8 array (an image, as clients send them) in `msgpack_numpy`'s encoding.
+pub fn u8_array(data: Vec<u8>, shape: &[usize]) -> Value {
+    encoded("|u1", data, shape)
+}
+
+/// `msgpack_numpy`'s encoding of an array: its raw bytes, numpy dtype string and shape.
+fn encoded(dtype: &str, data: Vec<u8>, shape: &[usize]) -> Value {
     let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
     Value::Map(vec![
         (key("__ndarray__"), Value::Boolean(true)),
         (key("data"), Value::Binary(data)),
-        (key("dtype"), Value::from("<f4")),
+        (key("dtype"), Value::from(dtype)),
         (
             key("shape"),
             Value::Array(shape.iter().map(|&d| Value::from(d as u64)).collect()),
@@ -218,16 +228,11 @@ mod tests {
     use super::*;
 
     fn array(dtype: &str, shape: &[u64], data: Vec<u8>) -> Vec<(Value, Value)> {
-        let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
-        vec![
-            (key("__ndarray__"), Value::Boolean(true)),
-            (key("data"), Value::Binary(data)),
-            (key("dtype"), Value::from(dtype)),
-            (
-                key("shape"),
-                Value::Array(shape.iter().map(|&d| Value::from(d)).collect()),
-            ),
-        ]
+        let shape: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
+        match encoded(dtype, data, &shape) {
+            Value::Map(entries) => entries,
+            _ => unreachable!("an encoded array is a map"),
+        }
     }
 
     #[test]

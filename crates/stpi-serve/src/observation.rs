@@ -269,20 +269,7 @@ fn scalar(value: &Value) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::numpy::{f32_array, map};
-
-    fn u8_array(data: Vec<u8>, shape: &[u64]) -> Value {
-        let key = |k: &str| Value::Binary(k.as_bytes().to_vec());
-        Value::Map(vec![
-            (key("__ndarray__"), Value::Boolean(true)),
-            (key("data"), Value::Binary(data)),
-            (key("dtype"), Value::from("|u1")),
-            (
-                key("shape"),
-                Value::Array(shape.iter().map(|&d| Value::from(d)).collect()),
-            ),
-        ])
-    }
+    use crate::numpy::{f32_array, map, u8_array};
 
     fn decode(image: Value, state: Value) -> Result<Observed, RequestError> {
         let Value::Map(m) = map(vec![
