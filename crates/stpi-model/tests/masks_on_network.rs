@@ -262,12 +262,12 @@ fn a_padded_slot_of_one_sample_changes_nothing_in_the_other() {
         let plan = m.plan(&obs, text);
         let readout = m.readout(&plan);
         let velocity = m.velocity(&plan, noisy.clone(), &TAU);
-        (
+        [
             plan.hidden,
             readout.spatial,
             readout.temporal.unsqueeze_dim::<3>(2),
             velocity,
-        )
+        ]
     };
     let base = run(text.clone());
 
@@ -290,15 +290,7 @@ fn a_padded_slot_of_one_sample_changes_nothing_in_the_other() {
         layout.observation + pad_instruction,
         layout.caption_index(0, pad_caption),
     ];
-    for (i, (a, b)) in [
-        (&base.0, &refilled.0),
-        (&base.1, &refilled.1),
-        (&base.2, &refilled.2),
-        (&base.3, &refilled.3),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (i, (a, b)) in base.iter().zip(&refilled).enumerate() {
         assert_eq!(sample(a, 1), sample(b, 1), "output {i} of sample 1");
         if i == 0 {
             // A padded slot's own hidden state is computed but read by nobody.
@@ -319,19 +311,11 @@ fn a_padded_slot_of_one_sample_changes_nothing_in_the_other() {
     unpadded.caption_valid[pad_caption] = true;
     let unpadded = run(unpadded);
     assert_ne!(
-        sample(&base.3, 0),
-        sample(&unpadded.3, 0),
+        sample(&base[3], 0),
+        sample(&unpadded[3], 0),
         "sample 0 reads its new instruction token"
     );
-    for (i, (a, b)) in [
-        (&base.0, &unpadded.0),
-        (&base.1, &unpadded.1),
-        (&base.2, &unpadded.2),
-        (&base.3, &unpadded.3),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (i, (a, b)) in base.iter().zip(&unpadded).enumerate() {
         assert_eq!(sample(a, 1), sample(b, 1), "output {i} of sample 1");
     }
 }
