@@ -431,7 +431,7 @@ fn the_plan_takes_the_devices_default_precision_unless_the_config_sets_it() {
     assert!(ok, "{text}");
     for line in [
         "1 device(s), frozen groups f32, compute f32",
-        "holds 13.72 GiB of weights in f32",
+        "holds 13.72 GiB of weights in f32\n",
     ] {
         assert!(text.contains(line), "{line}\n{text}");
     }

@@ -189,11 +189,17 @@ fn dry_run(cli: &Cli) -> Result<(), String> {
         .precision
         .resolve(cli.device.default_precision());
     memory_plan(cli, &loaded, &model_config, &phases, precision);
+    let f32_size = match precision.frozen {
+        Dtype::F32 => String::new(),
+        _ => format!(
+            " ({} in f32)",
+            gib(policy_weights(&model_config, Dtype::F32))
+        ),
+    };
     println!(
-        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {} ({} in f32)",
+        "# a policy of this model (stpi-infer, stpi-eval) holds {} of weights in {}{f32_size}",
         gib(policy_weights(&model_config, precision.frozen)),
         precision.frozen.name(),
-        gib(policy_weights(&model_config, Dtype::F32)),
     );
     Ok(())
 }
