@@ -196,7 +196,9 @@ fn kept(config: &StPiConfig, step: &PlanStep) -> Kept {
     let vlm_out = vlm.keep(tracked, &mut kept);
 
     let loss = &step.loss;
-    let captions = (config.shape.prompts * config.shape.caption_tokens) as f64;
+    // Without decomposition no block plans a caption, so the LM term has nothing to read.
+    let layout = config.layout();
+    let captions = (layout.prompts * layout.caption) as f64;
     if loss.vlm > 0.0 && loss.lm > 0.0 && (vlm_out || trains(Group::Llm)) {
         let vocab = llm.vocab_size.unwrap_or(0) as f64;
         // The tied head keeps its input when the table trains; log-softmax keeps exp(logits).
@@ -632,6 +634,29 @@ mod tests {
         let per_sample = (4608.0 + 1344.0 + 2688.0 + 8064.0 + 27_216.0) * 4.0 + 150_528.0 + 1764.0;
         assert_eq!(layers.activations, 2.0 * per_sample);
         assert_eq!(layers.workspace, none.workspace);
+    }
+
+    #[test]
+    fn without_decomposition_the_lm_term_keeps_no_caption_logits() {
+        let config = StPiConfig {
+            decomposition: false,
+            ..StPiConfig::tiny()
+        };
+        let with_lm = LossWeights {
+            lm: 1.0,
+            ..SPATIAL_ONLY
+        };
+        let lm = plan(&config, &step(&[Group::Llm], with_lm, 2));
+        let none = plan(&config, &step(&[Group::Llm], SPATIAL_ONLY, 2));
+        assert_eq!(
+            (lm.activations, lm.workspace),
+            (none.activations, none.workspace)
+        );
+        // With decomposition the same term keeps the tied head's input and exp(logits).
+        let decomposed = StPiConfig::tiny();
+        let lm = plan(&decomposed, &step(&[Group::Llm], with_lm, 2));
+        let none = plan(&decomposed, &step(&[Group::Llm], SPATIAL_ONLY, 2));
+        assert!(lm.activations > none.activations);
     }
 
     #[test]
