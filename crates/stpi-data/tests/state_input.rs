@@ -149,16 +149,9 @@ fn state_text_is_openpis_byte_for_byte() {
             &fixture.stats,
             case.normalization,
         );
-        // The same float64 operations in numpy's order; serde_json's default float parsing
-        // (without `float_roundtrip`) may land one ulp off Python's, hence the tolerance.
-        for (g, w) in got.normalized.iter().zip(&case.normalized) {
-            assert!(
-                (g - w).abs() <= 1e-14 * w.abs().max(1.0),
-                "{:?}",
-                case.instruction
-            );
-        }
-        assert_eq!(got.normalized.len(), case.normalized.len());
+        // The same float64 operations in numpy's order, on the statistics parsed exactly
+        // (serde_json's `float_roundtrip`): equal to the last bit.
+        assert_eq!(got.normalized, case.normalized, "{:?}", case.instruction);
         assert_eq!(got.bins, case.bins, "{:?}", case.instruction);
         assert_eq!(got.text, case.text);
         // The slot is BOS and the text's tokens. (The ids PaliGemma's SentencePiece model gives
