@@ -71,6 +71,11 @@ pub fn message(error: &TrainError, tool: Tool) -> String {
         }
         E::EpisodeIndex { episode, .. } => format!("--episode {episode}: {error}"),
         E::StartFrame { start, .. } => format!("--start-frame {start}: {error}"),
+        E::UnsupportedPrecision { config, .. } => match (tool, config) {
+            (Tool::Train, _) => hint("; set those fields to \"f32\" under [precision]"),
+            (Tool::Policy, Some(_)) => hint("; pass --precision f32"),
+            (Tool::Policy, None) => format!("--precision {error}; pass --precision f32"),
+        },
         E::Zero { option } => format!("--{} must be at least 1", option.replace('_', "-")),
         _ => error.to_string(),
     }
@@ -109,6 +114,25 @@ mod tests {
         assert_eq!(
             message(&zero, Tool::Policy),
             "--batch-size must be at least 1"
+        );
+        let flag = TrainError::UnsupportedPrecision {
+            config: None,
+            fields: "bf16".into(),
+        };
+        assert_eq!(
+            message(&flag, Tool::Policy),
+            "--precision bf16: this device cannot store and compute in bf16 (Burn reports no \
+             bf16 support on it; wgpu's WGSL shaders have no bf16 type); pass --precision f32"
+        );
+        let table = TrainError::UnsupportedPrecision {
+            config: Some(PathBuf::from("configs/stage3.toml")),
+            fields: "compute = \"bf16\"".into(),
+        };
+        assert!(message(&table, Tool::Train).starts_with(
+            "configs/stage3.toml: [precision] compute = \"bf16\": this device cannot"
+        ));
+        assert!(
+            message(&table, Tool::Train).ends_with("set those fields to \"f32\" under [precision]")
         );
         // The library's own message names no flag.
         assert_eq!(zero.to_string(), "batch_size must be at least 1");

@@ -131,6 +131,17 @@ pub enum TrainError {
         /// Boxed: a data error is large, and every `Result` of the trainer would carry its size.
         source: Box<stpi_data::DataError>,
     },
+    /// The precision asks for a dtype the device cannot run ([`crate::precision::runs`]):
+    /// `fields` of `config`'s `[precision]`, or without a config the dtype an option asked for.
+    #[error(
+        "{}{fields}: this device cannot store and compute in bf16 (Burn reports no bf16 support \
+         on it; wgpu's WGSL shaders have no bf16 type)",
+        config.as_ref().map(|c| format!("{}: [precision] ", c.display())).unwrap_or_default()
+    )]
+    UnsupportedPrecision {
+        config: Option<PathBuf>,
+        fields: String,
+    },
     /// The checkpoint's config names no tokenizer, so captions cannot be decoded.
     #[error("{}: no data.tokenizer", config.display())]
     NoTokenizer { config: PathBuf },

@@ -9,7 +9,7 @@
 //! is written widened, which is exact, so a resumed run casts back the very values it had.
 
 use burn::module::{Module, ModuleVisitor, Param};
-use burn::tensor::{DType, FloatDType, Tensor};
+use burn::tensor::{DType, Device, FloatDType, Tensor};
 use serde::{Deserialize, Serialize};
 use stpi_model::groups::Group;
 use stpi_model::paths::{ModulePath, PathMapper, map_paths};
@@ -121,6 +121,35 @@ impl PrecisionConfig {
             compute: self.compute.unwrap_or(default.compute),
         }
     }
+
+    /// The fields of this table over `default` whose dtype `device` cannot run, as
+    /// `frozen = "bf16", compute = "bf16"`, each marked where the table left it to the
+    /// default; `None` where the device runs both.
+    pub fn unsupported_on(&self, default: Precision, device: &Device) -> Option<String> {
+        let resolved = self.resolve(default);
+        let fields: Vec<String> = [
+            ("frozen", self.frozen, resolved.frozen),
+            ("compute", self.compute, resolved.compute),
+        ]
+        .into_iter()
+        .filter(|&(_, _, dtype)| !runs(dtype, device))
+        .map(|(field, set, dtype)| match set {
+            Some(_) => format!("{field} = \"{}\"", dtype.name()),
+            None => format!(
+                "{field} = \"{}\" (unset: the device's default)",
+                dtype.name()
+            ),
+        })
+        .collect();
+        (!fields.is_empty()).then(|| fields.join(", "))
+    }
+}
+
+/// Whether `device` can store and compute in `dtype` (Burn's `supports_dtype`). wgpu's WGSL
+/// shaders have no bf16 type: there the first bf16 kernel panics in CubeCL's shader compiler,
+/// so a run must be refused before it starts.
+pub fn runs(dtype: Dtype, device: &Device) -> bool {
+    device.supports_dtype(dtype.float())
 }
 
 /// `model` set to run at `precision` with the parameters of `frozen` groups stored in
@@ -208,6 +237,44 @@ mod tests {
         );
         assert!(toml::from_str::<PrecisionConfig>("frozen = \"f16\"").is_err());
         assert!(toml::from_str::<PrecisionConfig>("master = \"f32\"").is_err());
+    }
+
+    #[test]
+    fn the_cpu_runs_both_dtypes() {
+        let device = Device::flex();
+        assert!(runs(Dtype::Bf16, &device) && runs(Dtype::F32, &device));
+        let table = PrecisionConfig {
+            compute: Some(Dtype::Bf16),
+            ..PrecisionConfig::default()
+        };
+        assert_eq!(table.unsupported_on(Precision::BF16, &device), None);
+    }
+
+    #[cfg(feature = "wgpu")]
+    #[test]
+    fn wgpu_refuses_bf16_and_names_where_each_field_came_from() {
+        if std::env::var_os("STPI_WGPU").is_none() {
+            eprintln!("skipped: set STPI_WGPU where a Vulkan driver is installed");
+            return;
+        }
+        let device = Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+        assert!(!runs(Dtype::Bf16, &device) && runs(Dtype::F32, &device));
+        let table = PrecisionConfig {
+            compute: Some(Dtype::Bf16),
+            ..PrecisionConfig::default()
+        };
+        assert_eq!(
+            table.unsupported_on(Precision::BF16, &device).as_deref(),
+            Some("frozen = \"bf16\" (unset: the device's default), compute = \"bf16\"")
+        );
+        assert_eq!(
+            table.unsupported_on(Precision::F32, &device).as_deref(),
+            Some("compute = \"bf16\"")
+        );
+        assert_eq!(
+            PrecisionConfig::default().unsupported_on(Precision::F32, &device),
+            None
+        );
     }
 
     #[test]

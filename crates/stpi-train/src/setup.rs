@@ -120,6 +120,17 @@ pub fn setup(options: &TrainOptions) -> Result<(Setup, StPi, Replicas), TrainErr
     let run_dir = loaded.run_dir(options.run_dir.as_deref());
     let config_toml = loaded.resolved_toml();
 
+    // Before the run folder is claimed: `--restart` would already have cleared it.
+    let first = &options.devices[0];
+    if let Some(fields) = config
+        .precision
+        .unsupported_on(options.default_precision, first)
+    {
+        return Err(TrainError::UnsupportedPrecision {
+            config: Some(options.config.clone()),
+            fields,
+        });
+    }
     let resumed = claim(
         options,
         &run_dir,

@@ -10,12 +10,14 @@ use stpi_cli::bench::{
     loader_throughput, matmul_gflops, mid_size, serve_latency, step_preset, training_step,
 };
 use stpi_cli::device::DeviceChoice;
+use stpi_cli::exit::{self, Tool};
 use stpi_data::config::DataFile;
 use stpi_data::video::Av1Options;
 use stpi_kernels::on_compute_pool;
 use stpi_model::groups::ALL_GROUPS;
 use stpi_model::recompute::Checkpointing;
 use stpi_model::stpi::StPiConfig;
+use stpi_train::error::TrainError;
 use stpi_train::policy::{OpenOptions, Policy};
 use stpi_train::precision::{self, Dtype, Precision};
 use stpi_train::trained::Trained;
@@ -345,6 +347,20 @@ fn checkpointing(value: &str) -> Result<Checkpointing, String> {
     .ok_or_else(|| format!("expected none, ops or layers, got {value}"))
 }
 
+/// Refuses a `--precision` the device cannot run, which would otherwise panic in the backend's
+/// shader compiler at the first kernel.
+fn runs_on(dtype: Dtype, device: &Device) -> Result<(), Refusal> {
+    if precision::runs(dtype, device) {
+        return Ok(());
+    }
+    let error = TrainError::UnsupportedPrecision {
+        config: None,
+        fields: dtype.name().into(),
+    };
+    // The policy binaries' message: their `--precision` is this one.
+    Err(usage(exit::message(&error, Tool::Policy)))
+}
+
 fn bench_step(
     preset: &str,
     batch: usize,
@@ -358,6 +374,7 @@ fn bench_step(
     if iters == 0 || batch == 0 {
         return Err(usage("--iters and --batch must be at least 1"));
     }
+    runs_on(precision, device)?;
     let timing = training_step(
         &config,
         batch,
@@ -385,6 +402,7 @@ fn bench_infer(
     if iters == 0 || steps == 0 || batch == 0 {
         return Err(usage("--iters, --steps and --batch must be at least 1"));
     }
+    runs_on(precision, device)?;
     let model = match &checkpoint {
         Some(path) => {
             // Timing does not depend on which weights: the EMA, as inference would run.

@@ -90,8 +90,23 @@ impl Policy {
         // Nothing trains at inference: every group is stored as the run stored its frozen ones,
         // which halves a paper-scale policy's weights in bf16.
         let precision = match options.precision {
+            Some(dtype) if !precision::runs(dtype, device) => {
+                return Err(TrainError::UnsupportedPrecision {
+                    config: None,
+                    fields: dtype.name().into(),
+                });
+            }
             Some(dtype) => Precision::uniform(dtype),
-            None => trained.config.precision.resolve(options.default_precision),
+            None => {
+                let table = &trained.config.precision;
+                if let Some(fields) = table.unsupported_on(options.default_precision, device) {
+                    return Err(TrainError::UnsupportedPrecision {
+                        config: Some(trained.dir.join(checkpoint::CONFIG)),
+                        fields,
+                    });
+                }
+                table.resolve(options.default_precision)
+            }
         };
         trained.model = precision::apply(trained.model, &ALL_GROUPS, precision);
         if let Some(root) = &options.root {
