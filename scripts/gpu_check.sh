@@ -13,9 +13,11 @@
 #   LIBTORCH_USE_PYTORCH=1 VIRTUAL_ENV=… scripts/gpu_check.sh build --features wgpu,tch
 #
 # which runs `cargo build --release --workspace --features F --bin stpi-train --bin stpi-bench`
-# and `cargo test --release --workspace --features F --test parity --no-run`, and copies the
-# three executables into target/gpu-check/. Carry that folder with the checkout, then on the
-# GPU machine, from the checkout's root:
+# and `cargo test --release --workspace --features F --test parity --no-run`, copies the
+# three executables into target/gpu-check/ and packs that folder as target/gpu-check.tar.xz.
+# Carry the archive with the checkout (the folder itself is over the device tool's 64 MiB),
+# then on the GPU machine, from the checkout's root (the archive is unpacked where the folder
+# is missing):
 #
 #   scripts/gpu_check.sh [--bin-dir target/gpu-check] [--backends wgpu,tch:cuda:0] [--out FILE]
 #
@@ -57,7 +59,10 @@ for line in sys.stdin:
   echo "$features" >"$out/features"
   # Line tables only serve backtraces; without them the bundle is a fraction of the size.
   for f in stpi-train stpi-bench parity; do objcopy --strip-debug "$out/$f"; done
-  du -h "$out"/*
+  # The device tool carries at most 64 MiB of ignored paths, which the executables exceed:
+  # the archive is what travels, and the check unpacks it there.
+  tar -C "$(dirname "$out")" -cJf "$out.tar.xz" "$(basename "$out")"
+  du -h "$out"/* "$out.tar.xz"
 }
 
 if [ "${1:-}" = build ]; then
@@ -78,6 +83,11 @@ while [ $# -gt 0 ]; do
   esac
 done
 command -v python3 >/dev/null || { echo "gpu_check.sh: needs python3" >&2; exit 2; }
+if [ ! -d "$bin_dir" ] && [ -f "$bin_dir.tar.xz" ]; then
+  # tar may lack xz on a bare machine; Python's tarfile reads it wherever python3 runs.
+  python3 -c 'import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2])' \
+    "$bin_dir.tar.xz" "$(dirname "$bin_dir")"
+fi
 if [ -z "$backends" ]; then
   features=$(cat "$bin_dir/features" 2>/dev/null || true)
   list=()
@@ -260,7 +270,12 @@ bench() {
   status=$(run "$log" 150 "$bin_dir/stpi-bench" --device "$backend" step \
     --preset mid --batch 2 --warmup 1 --iters 3 --precision "$precision")
   if [ -n "$sampler" ]; then kill "$sampler" 2>/dev/null || true; wait "$sampler" 2>/dev/null || true; fi
-  if [ "$status" != ok ] && [ "$status" != dry-run ]; then
+  if [ "$status" = fail ] && grep -q 'cannot store and compute in' "$log"; then
+    # stpi-bench refuses a dtype the device cannot run (bf16 on wgpu's WGSL shaders).
+    record "bench-$precision" "$backend" unsupported $((SECONDS - t0)) "$(tail_of "$log")"
+    rm -f "$work/gpu-memory.csv"
+    return
+  elif [ "$status" != ok ] && [ "$status" != dry-run ]; then
     record "bench-$precision" "$backend" "$status" $((SECONDS - t0)) "$(tail_of "$log")"
     rm -f "$work/gpu-memory.csv"
     return
@@ -326,7 +341,7 @@ summary = {
     "backends": backends.split(","),
     "dry_run": dry_run == "1",
     "seconds": int(seconds),
-    "ok": all(p["status"] in ("ok", "skipped", "dry-run") for p in parts),
+    "ok": all(p["status"] in ("ok", "skipped", "dry-run", "unsupported") for p in parts),
     "parts": parts,
 }
 text = json.dumps(summary, indent=1)
