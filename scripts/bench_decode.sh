@@ -3,15 +3,16 @@
 # libdav1d through PyAV (`scripts/bench_decode.py`) on the same file and decoder thread count,
 # one pass of each in turn; prints every pass's JSON line, then one with the medians and the
 # ratio (> 1 means we are faster).
-# Builds nothing: it runs $STPI_BENCH (default target/release/stpi-bench; build it with
-# `cargo build --release -p stpi-cli --bin stpi-bench`, adding `--features av1-asm` for the
-# assembly, which needs nasm).
+# Builds nothing: it runs $STPI_BENCH (default target/release/stpi-bench, under
+# $CARGO_TARGET_DIR where set; build it with `cargo build --release -p stpi-cli --bin
+# stpi-bench`, which includes rav1d's assembly, or add `--no-default-features` for the
+# pure-Rust decoder).
 #
 #   scripts/bench_decode.sh [--video FILE.mp4] [--frames N] [--threads N] [--window W] [--passes N]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-/work/venvs/lerobot/bin/python}
-BENCH=${STPI_BENCH:-target/release/stpi-bench}
+BENCH=${STPI_BENCH:-${CARGO_TARGET_DIR:-target}/release/stpi-bench}
 video=/work/bench/lerobot_bench/videos/observation.images.exterior_1_left/chunk-000/file-000.mp4
 frames=1200 threads=1 passes=3 window=()
 while [ $# -gt 0 ]; do
